@@ -47,10 +47,12 @@ def _lookup(values: AnyArray, keys: AnyArray, mapped: AnyArray, default: int) ->
     if values.dtype in (np.uint8, np.uint16):
         # Small integer channels (stencil, 16-bit labels): one table indexed by the
         # value, a single gather instead of a binary search per pixel.
+        from gbuftools.kernels import gather_int
+
         table = np.full(np.iinfo(values.dtype).max + 1, default, dtype=np.int32)
         inside = keys <= np.iinfo(values.dtype).max
         table[keys[inside]] = mapped[inside]
-        return table[values]
+        return gather_int(table, values)
     values = values.astype(np.int64)
     pos = np.clip(np.searchsorted(keys, values), 0, keys.size - 1)
     hit = keys[pos] == values
@@ -71,6 +73,12 @@ def truth_from_channel(frame: Frame, rules: RuleSet) -> IndexArray:
                        [(v, -1) for v in gt.ignore])
     keys = np.array([p[0] for p in pairs], dtype=np.int64)
     mapped = np.array([p[1] for p in pairs], dtype=np.int32)
+    coded = frame.coded.get(gt.channel)
+    if coded is not None:
+        from gbuftools.kernels import gather_int
+
+        # The class of every code, then one gather: the id array itself is never made.
+        return gather_int(_lookup(coded.table, keys, mapped, 0), coded.codes)
     return _lookup(frame.channels[gt.channel], keys, mapped, 0)
 
 
@@ -150,6 +158,47 @@ def _ignore_in_eval(truth: IndexArray, rules: RuleSet) -> IndexArray:
     return np.where(np.isin(truth, skip), -1, truth).astype(np.int32) if skip else truth
 
 
+# Box tables by rules digest and the code tables they were built from (kept alive here, so
+# their ids stay theirs); a run reuses one entry for every frame.
+_LUT_CACHE: dict[tuple[object, ...], tuple[tuple[AnyArray, ...], AnyArray]] = {}
+_LUT_CACHE_SIZE = 32
+
+
+def _code_inputs(frame: Frame, rules: RuleSet, refs: tuple[str, ...],
+                 lo: AnyArray, hi: AnyArray) -> tuple[tuple[AnyArray, ...], AnyArray] | None:
+    """The stored codes of every channel the boxes read and their box tables, or None when
+    the float path must be used: a ref that is not a coded scalar channel, more boxes than
+    a table word holds, or overlap checking (which the table kernel does not do)."""
+    from gbuftools.kernels import LUT_SIZE, MAX_LUT_BOXES, build_luts
+
+    if rules.on_overlap == "error" or not refs or lo.shape[0] > MAX_LUT_BOXES:
+        return None
+    coded = []
+    for ref in refs:
+        channel, comp = split_component(ref)
+        c = frame.coded.get(channel.name)
+        if comp is not None or c is None:
+            return None
+        coded.append(c)
+    tables = tuple(c.table for c in coded)
+    key = (rules.digest, refs, *(id(t) for t in tables))
+    hit = _LUT_CACHE.get(key)
+    if hit is None or any(a is not b for a, b in zip(hit[0], tables, strict=True)):
+        values = []
+        for t in tables:
+            v = np.full(LUT_SIZE, np.nan, np.float32)
+            # Integer tables mark refused codes with 0xFFFFFFFF; such codes never reach here.
+            v[:t.shape[0]] = np.where(t == np.uint32(0xFFFFFFFF), np.nan, t) if t.dtype.kind == "u" else t
+            values.append(v)
+        if len(_LUT_CACHE) >= _LUT_CACHE_SIZE:
+            _LUT_CACHE.pop(next(iter(_LUT_CACHE)))
+        hit = _LUT_CACHE[key] = (tables, build_luts(lo, hi, values))
+    codes = tuple(c.codes for c in coded)
+    if len({c.dtype for c in codes}) > 1:
+        codes = tuple(c.astype(np.uint16) for c in codes)
+    return codes, hit[1]
+
+
 def classify(frame: Frame, rules: RuleSet, *, truth: IndexArray | None = None,
              n_threads: int | None = None) -> tuple[LabelMap, Confusion | None]:
     """Label a frame's pixels, and score them when ``truth`` is given.
@@ -174,18 +223,27 @@ def classify(frame: Frame, rules: RuleSet, *, truth: IndexArray | None = None,
     """
     # numba compiles or loads the kernel on import (~0.5 s); keep that off the
     # import path of the CLI and of `import gbuftools`.
-    from gbuftools.kernels import classify_confusion
+    from gbuftools.kernels import classify_confusion, classify_planes_lut
 
     compiled = rules.compile()
-    planes = _planes(frame, compiled.refs)
+    for ref in compiled.refs:
+        frame.require(split_component(ref)[0].name)
     if truth is not None:
         if truth.shape != frame.size:
             raise CaptureError(f"frame {frame.id}: ground truth is {truth.shape[0]}x{truth.shape[1]} "
                                f"but the frame is {frame.size[0]}x{frame.size[1]} (height x width)")
         truth = np.ascontiguousarray(_ignore_in_eval(truth, rules), dtype=np.int32)
-    result = classify_confusion(planes, frame.valid, compiled.lo, compiled.hi, compiled.box_class,
-                                compiled.class_ids, truth, overlaps=rules.on_overlap == "error",
-                                n_threads=n_threads)
+    from_codes = _code_inputs(frame, rules, compiled.refs, compiled.lo, compiled.hi)
+    if from_codes is not None:
+        # Straight from the stored codes through per-code box tables: the same labels as
+        # comparing decoded floats (the tables hold those floats), at a cost that does
+        # not grow with the box count.
+        result = classify_planes_lut(from_codes[0], from_codes[1], frame.valid, compiled.box_class,
+                                     compiled.class_ids, truth, n_threads=n_threads)
+    else:
+        result = classify_confusion(_planes(frame, compiled.refs), frame.valid, compiled.lo, compiled.hi,
+                                    compiled.box_class, compiled.class_ids, truth,
+                                    overlaps=rules.on_overlap == "error", n_threads=n_threads)
     names = class_names(rules)
     if result.overlap is not None and result.overlap.any():
         pairs = [f"{names[a]} & {names[b]}: {int(result.overlap[a, b])} px"

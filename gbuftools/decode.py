@@ -14,7 +14,7 @@ from gbuftools import cryptomatte
 from gbuftools._typing import AnyArray, BoolArray
 from gbuftools.channels import CHANNELS
 from gbuftools.errors import CaptureError, InvalidPixelsError, ProfileError
-from gbuftools.frame import Frame, FrameMeta
+from gbuftools.frame import Coded, Frame, FrameMeta
 from gbuftools.io import ImageFile, RawTarget, normalise_stored, pick_target, read_image_file
 from gbuftools.io.capture import FrameFiles
 from gbuftools.profiles.derive import DERIVES
@@ -137,28 +137,60 @@ def _code_table(key: tuple[Any, ...]) -> AnyArray:
     return table
 
 
-def _decode_by_table(spec: ChannelSpec, raw: RawTarget, camera: Mapping[str, float]) -> AnyArray | None:
+@functools.lru_cache(maxsize=256)
+def _code_flags(key: tuple[Any, ...], name: str) -> AnyArray:
+    """Per code: bit 0 when the chain refuses it, bit 1 when its value breaks the checks
+    _check_range applies to valid pixels (outside the canonical range, depth <= 0)."""
+    table = _code_table(key)
+    canon = CHANNELS[name]
+    if table.dtype.kind == "u":
+        refused = table == _BAD_UINT
+        breaks = np.zeros(table.shape, bool)
+    else:
+        refused = np.isnan(table)
+        breaks = (table < canon.lo - RANGE_TOLERANCE) | (table > canon.hi + RANGE_TOLERANCE)
+        if name == "depth":
+            breaks |= table <= 0
+    flags = refused.astype(np.uint8) | (breaks.astype(np.uint8) << 1)
+    flags.flags.writeable = False
+    return flags
+
+
+def _gather(table: AnyArray, codes: AnyArray) -> AnyArray:
+    from gbuftools.kernels import gather_codes
+
+    return gather_codes(table, codes)[0]
+
+
+def _decode_by_table(spec: ChannelSpec, raw: RawTarget, camera: Mapping[str, float]) -> Coded | None:
+    """The channel as its stored codes and code table, or None when the chain cannot use one.
+    Nothing is gathered here: decode checks the codes against the table's flags, and the
+    float array is made only when something reads it."""
     key = _table_key(spec, raw, camera)
     if key is None:
         return None
-    from gbuftools.kernels import gather_codes
-
     stored = raw.stored[spec.components[0]]
     codes = np.ascontiguousarray(stored.view(np.uint16) if stored.dtype == np.float16 else stored)
     try:
         table = _code_table(key)
     except OpInputError:
         return None  # an op without a stated domain refused some code: use the array path
-    out, refused = gather_codes(table, codes)
+    return Coded(codes, table, _gather, CHANNELS[spec.name].dtype)
+
+
+def _materialise(spec: ChannelSpec, raw: RawTarget, camera: Mapping[str, float], where: str,
+                 coded: Coded) -> AnyArray:
+    """The coded channel as an array; a refused code sends it down the array path, whose
+    error names the problem."""
+    from gbuftools.kernels import gather_codes
+
+    arr, refused = gather_codes(coded.table, coded.codes)
     if refused:
-        return None
-    return out.astype(CHANNELS[spec.name].dtype, copy=False)
+        return _run_chain(spec, raw, camera, where)
+    return arr.astype(coded.dtype, copy=False)
 
 
 def _run_chain(spec: ChannelSpec, raw: RawTarget, camera: Mapping[str, float], where: str) -> AnyArray:
-    fast = _decode_by_table(spec, raw, camera)
-    if fast is not None:
-        return fast
     value = _source(spec, raw)
     for i, call in enumerate(spec.ops):
         op = OPS[call.op]
@@ -224,6 +256,16 @@ def _check_range(name: str, arr: AnyArray, valid: BoolArray, where: str, source:
     canon = CHANNELS[name]
     if canon.is_integer:
         return
+    if arr.ndim == 2 and arr.dtype == np.float32:
+        from gbuftools.kernels import masked_stats
+
+        # One pass without copying the valid pixels out: the common case of a scalar channel.
+        n_nan, lo, hi = masked_stats(arr, valid)
+        if n_nan:
+            raise InvalidPixelsError(f"{where}: {n_nan} valid pixel(s) hold NaN (from {source})")
+        if lo <= hi:
+            _check_bounds(name, lo, hi, where, source)
+        return
     sel = arr[valid]
     if sel.size == 0:
         return
@@ -237,6 +279,11 @@ def _check_range(name: str, arr: AnyArray, valid: BoolArray, where: str, source:
         if short.any():
             raise InvalidPixelsError(f"{where}: {int(short.sum())} valid pixel(s) hold a normal "
                                      f"shorter than 0.5 (zero normals?) (from {source})")
+    _check_bounds(name, lo, hi, where, source)
+
+
+def _check_bounds(name: str, lo: float, hi: float, where: str, source: str) -> None:
+    canon = CHANNELS[name]
     if name == "depth" and lo <= 0:
         raise InvalidPixelsError(f"{where}: depth must be > 0 on valid pixels, found minimum {lo} "
                                  f"(from {source})")
@@ -278,9 +325,12 @@ def decode(profile: Profile, targets: Mapping[str, RawTarget], *, camera: Mappin
     if not targets:
         raise CaptureError(f"frame {frame_id}: no targets given")
     out: dict[str, AnyArray] = {}
+    coded: dict[str, Coded] = {}
     absent: dict[str, str] = {}
     id_names: dict[str, dict[str, int]] = {}
     unnamed: dict[str, str] = {}
+    from gbuftools.kernels import flag_counts
+
     for name in profile.stored_inputs(names):
         spec = profile.channels[name]
         if spec.target not in targets:
@@ -294,7 +344,11 @@ def decode(profile: Profile, targets: Mapping[str, RawTarget], *, camera: Mappin
             absent[name] = why
             continue
         where = f"frame {frame_id}: channel {name}"
-        out[name] = _run_chain(spec, raw, camera, where)
+        as_codes = _decode_by_table(spec, raw, camera)
+        if as_codes is None:
+            out[name] = _run_chain(spec, raw, camera, where)
+        else:
+            coded[name] = as_codes
         if spec.names == "cryptomatte":
             found, reason = _names(spec, raw)
             if found is None:
@@ -305,14 +359,31 @@ def decode(profile: Profile, targets: Mapping[str, RawTarget], *, camera: Mappin
         if name in absent:
             raise CaptureError(f"frame {frame_id}: channel {name!r} defines which pixels are valid, "
                                f"but {absent[name]}")
+    # Channels that define validity or feed a derived channel are needed as arrays now;
+    # the others stay as codes until something reads them.
+    eager = {*profile.valid_finite, *profile.valid_nonzero,
+             *(i for n in names if n in profile.derived for i in profile.derived[n].inputs)}
+    for name in [n for n in coded if n in eager]:
+        spec = profile.channels[name]
+        out[name] = _materialise(spec, targets[spec.target], camera, f"frame {frame_id}: channel {name}",
+                                 coded.pop(name))
     size = next(iter(targets.values())).size
     valid = _valid_mask(profile, out, size)
+    for name in list(coded):
+        spec = profile.channels[name]
+        raw = targets[spec.target]
+        key = _table_key(spec, raw, camera)
+        assert key is not None
+        n_refused, n_breaking = flag_counts(coded[name].codes, _code_flags(key, name), valid)
+        if n_refused or n_breaking:
+            # Rare: make the array, whose path raises the error that names the problem.
+            out[name] = _materialise(spec, raw, camera, f"frame {frame_id}: channel {name}", coded.pop(name))
     for name, arr in out.items():
         spec = profile.channels[name]
         _check_range(name, arr, valid, f"frame {frame_id}: channel {name}",
                      f"{targets[spec.target].path} {spec.source}")
     for name in names:
-        if name in out or name in absent:
+        if name in out or name in coded or name in absent:
             continue
         d = profile.derived[name]
         lacking = [i for i in d.inputs if i not in out]
@@ -329,10 +400,10 @@ def decode(profile: Profile, targets: Mapping[str, RawTarget], *, camera: Mappin
         world_axes=profile.world_axes, depth_units=profile.depth_units, size=size,
         sources={t: str(r.path) for t, r in targets.items()}, camera=camera,
         options=dict(profile.selected),
-        approximate=tuple(n for n in out if profile.recovery(n)[0] == "approximate"),
+        approximate=tuple(n for n in [*out, *coded] if profile.recovery(n)[0] == "approximate"),
         names={k: MappingProxyType(v) for k, v in id_names.items()}, unnamed=unnamed, absent=absent,
     )
-    return Frame(frame_id, out, valid, meta)
+    return Frame(frame_id, out, valid, meta, coded)
 
 
 def run_checks(profile: Profile, frame: Frame) -> list[str]:
@@ -361,3 +432,34 @@ def run_checks(profile: Profile, frame: Frame) -> list[str]:
 
 
 __all__ = ["channels_to_decode", "decode", "read_frame_targets", "run_checks"]
+
+
+def representable_values(profile: Profile, targets: Mapping[str, RawTarget], channel: str, *,
+                         camera: Mapping[str, float] | None = None) -> list[AnyArray | None]:
+    """Sorted distinct values each component of ``channel`` can decode to, from its code tables.
+
+    One entry per canonical component: the values of the chain evaluated over every
+    stored code (as decoding does), or None where no table exists (float32 storage, a
+    derived channel, an op that mixes components). Used to snap fitted bounds to the
+    values a capture can hold.
+    """
+    import dataclasses
+
+    spec = profile.channels.get(channel)
+    n = CHANNELS[channel].components
+    if spec is None or spec.target not in targets or len(spec.components) != n:
+        return [None] * n
+    out: list[AnyArray | None] = []
+    for comp in spec.components:
+        key = _table_key(dataclasses.replace(spec, components=(comp,)), targets[spec.target], dict(camera or {}))
+        if key is None:
+            out.append(None)
+            continue
+        try:
+            table = _code_table(key)
+        except OpInputError:
+            out.append(None)
+            continue
+        kept = table[table != _BAD_UINT] if table.dtype.kind == "u" else table[np.isfinite(table)]
+        out.append(np.unique(kept))
+    return out

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any
@@ -59,6 +59,55 @@ class FrameMeta:
 
 
 @dataclass(frozen=True, slots=True)
+class Coded:
+    """A scalar channel held as its stored codes and the value of every code.
+
+    ``table[codes]`` is the channel, exactly as the decoder computes it; keeping
+    the codes lets classification test boxes through per-code tables without
+    ever making the float array. ``gather`` computes ``table[codes]`` (decode
+    passes its parallel kernel).
+    """
+
+    codes: AnyArray
+    table: AnyArray
+    gather: Callable[[AnyArray, AnyArray], AnyArray]
+    dtype: np.dtype
+
+
+class _Channels(Mapping[str, AnyArray]):
+    """A frame's channels: decoded arrays, and coded ones made into arrays on first access."""
+
+    __slots__ = ("_arrays", "_coded")
+
+    def __init__(self, arrays: dict[str, AnyArray], coded: dict[str, Coded]) -> None:
+        self._arrays = arrays
+        self._coded = coded
+
+    def __getitem__(self, name: str) -> AnyArray:
+        arr = self._arrays.get(name)
+        if arr is not None:
+            return arr
+        c = self._coded[name]
+        arr = np.ascontiguousarray(c.gather(c.table, c.codes).astype(c.dtype, copy=False))
+        arr.flags.writeable = False
+        self._arrays[name] = arr
+        return arr
+
+    def __iter__(self) -> Iterator[str]:
+        yield from self._arrays
+        yield from (n for n in self._coded if n not in self._arrays)
+
+    def __len__(self) -> int:
+        return len(self._arrays.keys() | self._coded.keys())
+
+    def __contains__(self, name: object) -> bool:
+        return name in self._arrays or name in self._coded
+
+    def __repr__(self) -> str:
+        return f"<channels {', '.join(self)}>"
+
+
+@dataclass(frozen=True, slots=True)
 class Frame:
     """One frame of canonical channels.
 
@@ -71,10 +120,22 @@ class Frame:
     channels: Mapping[str, AnyArray]
     valid: BoolArray
     meta: FrameMeta
+    coded: Mapping[str, Coded] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         h, w = self.meta.size
         frozen: dict[str, AnyArray] = {}
+        for name, c in self.coded.items():
+            spec = get_channel(name)
+            if name in self.channels or spec.components != 1 or c.dtype != spec.dtype:
+                raise ValueError(f"frame {self.id}: coded channel {name!r} must be a scalar {spec.dtype} "
+                                 "channel given once")
+            if c.codes.shape != (h, w) or c.codes.dtype not in (np.uint8, np.uint16):
+                raise ValueError(f"frame {self.id}: codes of {name!r} must be uint8/uint16 of shape "
+                                 f"{(h, w)}, found {c.codes.dtype} of shape {c.codes.shape}")
+            if c.table.ndim != 1 or c.table.shape[0] < np.iinfo(c.codes.dtype).max + 1:
+                raise ValueError(f"frame {self.id}: the code table of {name!r} must list every "
+                                 f"{c.codes.dtype} code, found shape {c.table.shape}")
         for name, arr in self.channels.items():
             spec = get_channel(name)
             expected = (h, w, *spec.shape_suffix)
@@ -95,7 +156,8 @@ class Frame:
             )
         valid = np.ascontiguousarray(self.valid).view()
         valid.flags.writeable = False
-        object.__setattr__(self, "channels", MappingProxyType(frozen))
+        object.__setattr__(self, "channels", _Channels(frozen, dict(self.coded)))
+        object.__setattr__(self, "coded", MappingProxyType(dict(self.coded)))
         object.__setattr__(self, "valid", valid)
 
     @property
@@ -120,4 +182,4 @@ class Frame:
         return name in self.channels
 
 
-__all__ = ["CHANNELS", "Frame", "FrameMeta"]
+__all__ = ["CHANNELS", "Coded", "Frame", "FrameMeta"]

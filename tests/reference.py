@@ -266,3 +266,33 @@ def octahedral_decode_reference(p: np.ndarray) -> np.ndarray:
     v = np.stack([px + np.where(px >= 0, -t, t), py + np.where(py >= 0, -t, t), z], axis=-1)
     length = np.sqrt((v.astype(np.float64) ** 2).sum(-1, keepdims=True))
     return np.where(length > 0, v / np.where(length > 0, length, 1), 0).astype(np.float32)
+
+
+def unorm_codes_reference(x: np.ndarray, bits: int) -> tuple[np.ndarray, int]:
+    """Oracle for :func:`gbuftools.kernels.unorm_codes`: floor(x * scale + 0.5) in float32,
+    clipped, and the count of values outside [-1e-3, 1 + 1e-3] (NaN included)."""
+    x = np.asarray(x, np.float32)
+    scale = np.float32(2**bits - 1)
+    with np.errstate(invalid="ignore"):
+        v = np.floor(x * scale + np.float32(0.5))
+        v = np.clip(v, np.float32(0), scale)
+        codes = np.where(np.isnan(v), 0, v).astype(np.uint32)
+    inside = (x >= np.float32(-1e-3)) & (x <= np.float32(1.0 + 1e-3))
+    return codes, int((~inside).sum())
+
+
+def reversed_z_reference(d: np.ndarray, near: float) -> tuple[np.ndarray, int]:
+    """Oracle for :func:`gbuftools.kernels.reversed_z_depth`: near / d in float32, inf at d == 0."""
+    d = np.asarray(d, np.float32)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        out = np.where(d > 0, np.float32(near) / np.where(d > 0, d, 1), np.float32(np.inf)).astype(np.float32)
+    bad = ~np.isfinite(d) | (d < 0)
+    return out, int(bad.sum())
+
+
+def masked_stats_reference(x: np.ndarray, valid: np.ndarray) -> tuple[int, float, float]:
+    """Oracle for :func:`gbuftools.kernels.masked_stats`."""
+    sel = np.asarray(x, np.float32)[valid]
+    nums = sel[~np.isnan(sel)]
+    return int(np.isnan(sel).sum()), float(nums.min()) if nums.size else np.inf, \
+        float(nums.max()) if nums.size else -np.inf

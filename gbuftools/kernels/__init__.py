@@ -13,11 +13,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from gbuftools.kernels._classify import default_thread_count, run_classify, run_lut
+from gbuftools.kernels._classify import default_thread_count, run_classify, run_lut_planes
 from gbuftools.kernels._classify import threads as _threads_ctx
 
-__all__ = ["ClassifyResult", "build_luts", "classify_confusion", "classify_confusion_lut", "gather_codes",
-           "octahedral_decode"]
+__all__ = ["ClassifyResult", "build_luts", "classify_confusion", "classify_confusion_lut",
+           "classify_planes_lut", "flag_counts", "gather_codes", "gather_int", "masked_stats",
+           "octahedral_decode", "reversed_z_depth", "unorm_codes"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -316,21 +317,44 @@ def classify_confusion_lut(
         As for :func:`classify_confusion`; ``box_class`` has at most 64 boxes.
     """
     codes = _check_array("codes", codes, np.uint16, 3, "(C, H, W)")
-    n_channels, height, width = codes.shape
-    luts = _check_array("luts", luts, np.uint64, 2, f"(C, {LUT_SIZE})")
-    _check_shape("luts", luts, (n_channels, LUT_SIZE), f"one {LUT_SIZE}-entry table per channel")
-    valid = _check_array("valid", valid, np.bool_, 2, "(H, W)")
-    _check_shape("valid", valid, (height, width), "(H, W) of codes")
-    box_class = _check_array("box_class", box_class, np.int32, 1, "(B,)")
-    if box_class.shape[0] > MAX_LUT_BOXES:
-        raise ValueError(f"box_class: at most {MAX_LUT_BOXES} boxes, found {box_class.shape[0]}")
-    n_classes = _check_classes(class_ids, box_class)
-    gt = _check_gt(gt, (height, width), n_classes)
-    n_pixels = height * width
-    labels, confusion = run_lut(codes.reshape(n_channels, n_pixels), luts, valid.reshape(n_pixels),
-                                box_class, class_ids, None if gt is None else gt.reshape(n_pixels),
-                                _thread_count(n_threads))
-    return ClassifyResult(labels=labels.reshape(height, width), confusion=confusion, overlap=None)
+    return classify_planes_lut(tuple(codes), luts, valid, box_class, class_ids, gt, n_threads=n_threads)
+
+
+def flag_counts(codes: NDArray[Any], flags: NDArray[np.uint8], valid: NDArray[np.bool_], *,
+                n_threads: int | None = None) -> tuple[int, int]:
+    """``(n_any, n_valid)``: pixels anywhere whose code has bit 0 of ``flags[code]`` set, and
+    pixels where ``valid`` whose code has bit 1 set (``flags`` lists every code)."""
+    from gbuftools.kernels._gather import flag_counts as kernel
+
+    codes = _codes_arg(codes)
+    if flags.dtype != np.uint8 or flags.ndim != 1 or flags.shape[0] < np.iinfo(codes.dtype).max + 1:
+        raise TypeError(f"flags: expected uint8 with an entry per {codes.dtype} code, found {flags.dtype} "
+                        f"{flags.shape}")
+    if valid.dtype != np.bool_ or valid.shape != codes.shape:
+        raise TypeError(f"valid: expected bool of shape {codes.shape}, found {valid.dtype} {valid.shape}")
+    with _threads_ctx(_thread_count(n_threads)) as n:
+        a, v = kernel(codes.reshape(-1), np.ascontiguousarray(flags), np.ascontiguousarray(valid).reshape(-1), n)
+    return int(a), int(v)
+
+
+def gather_int(table: NDArray[np.int32], codes: NDArray[Any], *, n_threads: int | None = None) -> NDArray[np.int32]:
+    """``table[codes]`` for an int32 table with an entry for every code."""
+    from gbuftools.kernels._gather import gather_int as kernel
+
+    codes = _codes_arg(codes)
+    if table.dtype != np.int32 or table.ndim != 1 or table.shape[0] < np.iinfo(codes.dtype).max + 1:
+        raise TypeError(f"table: expected int32 with an entry per {codes.dtype} code, found {table.dtype} "
+                        f"{table.shape}")
+    out = np.empty(codes.size, np.int32)
+    with _threads_ctx(_thread_count(n_threads)) as n:
+        kernel(np.ascontiguousarray(table), codes.reshape(-1), out, n)
+    return out.reshape(codes.shape)
+
+
+def _codes_arg(codes: Any) -> NDArray[Any]:
+    if not isinstance(codes, np.ndarray) or codes.dtype not in (np.uint8, np.uint16):
+        raise TypeError(f"codes: expected uint8 or uint16, found {getattr(codes, 'dtype', type(codes).__name__)}")
+    return np.ascontiguousarray(codes)
 
 
 def gather_codes(table: NDArray[Any], codes: NDArray[Any], *,
@@ -376,3 +400,102 @@ def octahedral_decode(p: NDArray[np.float32], *, n_threads: int | None = None) -
     with _threads_ctx(_thread_count(n_threads)) as n:
         octahedral_kernel(flat, out, n)
     return out.reshape(*p.shape[:-1], 3)
+
+
+def classify_planes_lut(
+    codes: tuple[NDArray[Any], ...],
+    luts: NDArray[np.uint64],
+    valid: NDArray[np.bool_],
+    box_class: NDArray[np.int32],
+    class_ids: NDArray[np.uint16],
+    gt: NDArray[np.int32] | None,
+    *,
+    n_threads: int | None = None,
+) -> ClassifyResult:
+    """:func:`classify_confusion_lut` over one code array per channel instead of a stacked one.
+
+    ``codes`` is a tuple of C-contiguous (H, W) arrays, all uint8 or all uint16
+    (the stored codes as the reader returned them); no (C, H, W) copy is made.
+    """
+    if not isinstance(codes, tuple) or not codes:
+        raise TypeError("codes: expected a non-empty tuple of (H, W) code arrays")
+    kinds = {c.dtype for c in codes}
+    if len(kinds) != 1 or kinds.pop() not in (np.uint8, np.uint16):
+        raise TypeError(f"codes: expected all uint8 or all uint16, found {[str(c.dtype) for c in codes]}")
+    shape = codes[0].shape
+    for i, c in enumerate(codes):
+        _check_array(f"codes[{i}]", c, c.dtype, 2, "(H, W)")
+        _check_shape(f"codes[{i}]", c, shape, "(H, W) of codes[0]")
+    height, width = shape
+    luts = _check_array("luts", luts, np.uint64, 2, f"(C, {LUT_SIZE})")
+    _check_shape("luts", luts, (len(codes), LUT_SIZE), f"one {LUT_SIZE}-entry table per channel")
+    valid = _check_array("valid", valid, np.bool_, 2, "(H, W)")
+    _check_shape("valid", valid, shape, "(H, W) of codes")
+    box_class = _check_array("box_class", box_class, np.int32, 1, "(B,)")
+    if box_class.shape[0] > MAX_LUT_BOXES:
+        raise ValueError(f"box_class: at most {MAX_LUT_BOXES} boxes, found {box_class.shape[0]}")
+    n_classes = _check_classes(class_ids, box_class)
+    gt = _check_gt(gt, shape, n_classes)
+    n_pixels = height * width
+    # Read-only views throughout: the kernel is compiled per argument type, and writable
+    # and read-only arrays are different types to numba (a mixed tuple would not even be
+    # homogeneous), so one type per channel count and code type keeps the cache small.
+    labels, confusion = run_lut_planes(tuple(_readonly(c.reshape(n_pixels)) for c in codes), _readonly(luts),
+                                       _readonly(valid.reshape(n_pixels)), _readonly(box_class),
+                                       _readonly(class_ids), None if gt is None else _readonly(gt.reshape(n_pixels)),
+                                       _thread_count(n_threads))
+    return ClassifyResult(labels=labels.reshape(height, width), confusion=confusion, overlap=None)
+
+
+def _readonly(a: NDArray[Any]) -> NDArray[Any]:
+    view = a.view()
+    view.flags.writeable = False
+    return view
+
+
+def _flat_f32(name: str, x: Any) -> NDArray[np.float32]:
+    if not isinstance(x, np.ndarray) or x.dtype != np.float32:
+        raise TypeError(f"{name}: expected a float32 array, found {getattr(x, 'dtype', type(x).__name__)}")
+    return np.ascontiguousarray(x).reshape(-1)
+
+
+def unorm_codes(x: NDArray[np.float32], bits: int, *, n_threads: int | None = None) -> tuple[NDArray[np.uint32], int]:
+    """``(codes, n_outside)``: the n-bit UNORM codes of float32 values (bits <= 12), and how
+    many values are non-finite or beyond [0, 1] by more than 1e-3 (their codes mean nothing)."""
+    from gbuftools.kernels._scalar import unorm_codes as kernel
+
+    if not 1 <= bits <= 12:
+        raise ValueError(f"bits: the float32 code kernel handles 1-12 bits, found {bits}")
+    flat = _flat_f32("x", x)
+    out = np.empty(flat.shape[0], np.uint32)
+    with _threads_ctx(_thread_count(n_threads)) as n:
+        bad = kernel(flat, np.float32(2**bits - 1), out, n)
+    return out.reshape(x.shape), int(bad)
+
+
+def reversed_z_depth(d: NDArray[np.float32], near: float, *,
+                     n_threads: int | None = None) -> tuple[NDArray[np.float32], int]:
+    """``(near / d, n_bad)`` in float32, inf where d == 0; ``n_bad`` counts device depths
+    that are not finite or are negative."""
+    from gbuftools.kernels._scalar import reversed_z
+
+    flat = _flat_f32("d", d)
+    out = np.empty(flat.shape[0], np.float32)
+    with _threads_ctx(_thread_count(n_threads)) as n:
+        bad = reversed_z(flat, np.float32(near), out, n)
+    return out.reshape(d.shape), int(bad)
+
+
+def masked_stats(x: NDArray[np.float32], valid: NDArray[np.bool_], *,
+                 n_threads: int | None = None) -> tuple[int, float, float]:
+    """``(NaN count, min, max)`` of a float32 array over the pixels where ``valid``;
+    min/max skip NaN and are inf/-inf when no valid pixel holds a number."""
+    from gbuftools.kernels._scalar import masked_stats as kernel
+
+    flat = _flat_f32("x", x)
+    if not isinstance(valid, np.ndarray) or valid.dtype != np.bool_ or valid.shape != x.shape:
+        raise TypeError(f"valid: expected bool of shape {x.shape}, found "
+                        f"{getattr(valid, 'dtype', None)} {getattr(valid, 'shape', None)}")
+    with _threads_ctx(_thread_count(n_threads)) as n:
+        nan, lo, hi = kernel(flat, np.ascontiguousarray(valid).reshape(-1), n)
+    return int(nan), lo, hi

@@ -216,19 +216,6 @@ def classify_kernel(
         )
 
 
-LUT_SIGNATURE = types.void(
-    _ro(types.uint16, 2),  # codes (C, N): the stored code of each channel (8/10/16-bit, half bits)
-    _ro(types.uint64, 2),  # luts (C, L): bit b set where code k lies in box b's interval
-    _ro(types.boolean, 1),  # valid (N,)
-    _ro(types.int32, 1),  # box_class (B,), B <= 64
-    _ro(types.uint16, 1),  # class_ids (K,)
-    _ro(types.int32, 1),  # gt (N,), or (0,) when not scoring
-    _rw(types.uint16, 1),  # labels out (N,)
-    _rw(types.int64, 2),  # confusion partials, as in CLASSIFY_SIGNATURE
-    types.int64,  # n_chunks
-    types.boolean,  # score
-)
-
 # De Bruijn sequence for the index of the lowest set bit of a 64-bit word: the
 # first matching box is the lowest set bit of the pixel's box mask.
 _DEBRUIJN_INT = 0x03F79D71B4CB0A89
@@ -238,9 +225,9 @@ for _i in range(64):
     _DEBRUIJN_INDEX[(((1 << _i) * _DEBRUIJN_INT) & (2**64 - 1)) >> 58] = _i
 
 
-@njit(LUT_SIGNATURE, **PARALLEL_NJIT)
-def lut_kernel(
-    codes: NDArray[np.uint16],
+@njit(**PARALLEL_NJIT)
+def lut_planes_kernel(
+    codes: tuple[NDArray[np.uint16], ...],
     luts: NDArray[np.uint64],
     valid: NDArray[np.bool_],
     box_class: NDArray[np.int32],
@@ -251,10 +238,14 @@ def lut_kernel(
     n_chunks: int,
     score: bool,
 ) -> None:
-    """Classify by per-channel lookup tables: a pixel's box mask is the AND of one
-    table word per channel, so the cost does not grow with the number of boxes."""
+    """Classify by per-channel lookup tables: a pixel's box mask is the AND of one table
+    word per channel (bit b set where the code lies in box b), so the cost does not grow
+    with the number of boxes (up to 64).
+
+    ``codes`` is a tuple of per-channel code arrays (all uint8 or all uint16), as a
+    reader returns them, so no (C, N) copy is made; ``luts`` is (C, L) uint64. Compiled
+    on first use for each channel count and code type, then cached like the others."""
     n = labels.shape[0]
-    n_channels = codes.shape[0]
     n_classes = class_ids.shape[0]
     ignored_cell = n_classes * n_classes
     step = (n + n_chunks - 1) // n_chunks
@@ -272,8 +263,9 @@ def lut_kernel(
             valid_blk = valid[s:e]
             for j in range(m):
                 mask[j] = np.uint64(0xFFFFFFFFFFFFFFFF) if valid_blk[j] else np.uint64(0)
-            for c in range(n_channels):
-                row = codes[c, s:e]
+            # A homogeneous tuple is indexed at run time, so one loop serves any count.
+            for c in range(len(codes)):
+                row = codes[c][s:e]
                 table = luts[c]
                 for j in range(m):
                     mask[j] &= table[row[j]]
@@ -286,8 +278,8 @@ def lut_kernel(
                         n_classes, ignored_cell)
 
 
-def run_lut(
-    codes: NDArray[np.uint16],
+def run_lut_planes(
+    codes: tuple[NDArray[np.uint16], ...],
     luts: NDArray[np.uint64],
     valid: NDArray[np.bool_],
     box_class: NDArray[np.int32],
@@ -295,14 +287,16 @@ def run_lut(
     gt: NDArray[np.int32] | None,
     n_chunks: int,
 ) -> tuple[NDArray[np.uint16], NDArray[np.int64] | None]:
-    """Run :func:`lut_kernel` on ``n_chunks`` chunks; return flat labels and the summed matrix."""
+    """Run :func:`lut_planes_kernel`; return flat labels and the summed matrix."""
     n_classes = class_ids.shape[0]
     score = gt is not None
     labels = np.empty(valid.shape[0], np.uint16)
     conf_parts = _confusion_parts(n_classes, n_chunks, score)
+    if gt is None:
+        gt = np.empty(0, np.int32)
+        gt.flags.writeable = False  # the type of a real truth array, so no second compilation
     with threads(n_chunks):
-        lut_kernel(codes, luts, valid, box_class, class_ids, gt if score else np.empty(0, np.int32),
-                   labels, conf_parts, n_chunks, score)
+        lut_planes_kernel(codes, luts, valid, box_class, class_ids, gt, labels, conf_parts, n_chunks, score)
     return labels, _sum_confusion(conf_parts, n_classes) if score else None
 
 

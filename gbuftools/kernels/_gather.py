@@ -47,3 +47,41 @@ def gather_uint(table: NDArray[np.uint32], codes: NDArray[np.uint16], out: NDArr
             flag |= v == marker
         bad[t] = flag
     return bool(bad.any())
+
+
+def _flag_sig(codes: types.Type) -> types.Signature:
+    return types.UniTuple(types.int64, 2)(
+        types.Array(codes, 1, "C", readonly=True), types.Array(types.uint8, 1, "C", readonly=True),
+        types.Array(types.boolean, 1, "C", readonly=True), types.int64)
+
+
+@njit([_flag_sig(types.uint16), _flag_sig(types.uint8)], **PARALLEL_NJIT)
+def flag_counts(codes: NDArray[np.uint16], flags: NDArray[np.uint8], valid: NDArray[np.bool_],
+                n_chunks: int) -> tuple[int, int]:
+    """(pixels whose code has flag bit 0, anywhere; valid pixels whose code has flag bit 1)."""
+    n = codes.shape[0]
+    step = (n + n_chunks - 1) // n_chunks
+    anywhere = np.zeros(n_chunks, np.int64)
+    on_valid = np.zeros(n_chunks, np.int64)
+    for t in prange(n_chunks):
+        a = 0
+        v = 0
+        for i in range(t * step, min(n, (t + 1) * step)):
+            f = flags[codes[i]]
+            a += f & 1
+            v += (f >> 1) & valid[i]
+        anywhere[t] = a
+        on_valid[t] = v
+    return anywhere.sum(), on_valid.sum()
+
+
+@njit([types.void(types.Array(types.int32, 1, "C", readonly=True), types.Array(c, 1, "C", readonly=True),
+                  types.Array(types.int32, 1, "C"), types.int64) for c in (types.uint16, types.uint8)],
+      **PARALLEL_NJIT)
+def gather_int(table: NDArray[np.int32], codes: NDArray[np.uint16], out: NDArray[np.int32], n_chunks: int) -> None:
+    """out = table[codes] for an int32 table (class indices of every code)."""
+    n = codes.shape[0]
+    step = (n + n_chunks - 1) // n_chunks
+    for t in prange(n_chunks):
+        for i in range(t * step, min(n, (t + 1) * step)):
+            out[i] = table[codes[i]]

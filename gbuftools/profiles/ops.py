@@ -135,11 +135,25 @@ def _code_values(bits: int) -> AnyArray:
     return (np.arange(2**bits, dtype=np.float64) / (2**bits - 1)).astype(np.float32)
 
 
+def _checked_codes(x: AnyArray, bits: int, what: str) -> AnyArray:
+    """_check_unorm then _codes; for float32 data of up to 12 bits, one parallel kernel pass
+    that computes the same codes and counts the values _check_unorm would reject."""
+    if x.dtype == np.float32 and bits <= 12 and x.size:
+        from gbuftools.kernels import unorm_codes
+
+        codes, outside = unorm_codes(x, bits)
+        if outside:
+            _check_unorm(x, what)
+        return codes
+    _check_unorm(x, what)
+    return _codes(x, bits)
+
+
 def _quantize_decode(x: AnyArray, p: Mapping[str, Any]) -> AnyArray:
-    _check_unorm(x, "quantize")
     bits = p["bits"]
     if bits <= 16:
-        return _code_values(bits)[_codes(x, bits)]
+        return _code_values(bits)[_checked_codes(x, bits, "quantize")]
+    _check_unorm(x, "quantize")
     scale = float(2**bits - 1)
     return _f32(np.clip(_gpu_round(x * scale), 0, scale) / scale)
 
@@ -161,8 +175,7 @@ _register(OpSpec(
 def _unorm_to_uint_decode(x: AnyArray, p: Mapping[str, Any]) -> AnyArray:
     if x.dtype.kind == "u":
         return x.astype(np.uint32)
-    _check_unorm(x, "unorm_to_uint")
-    return _codes(x, p["bits"])
+    return _checked_codes(x, p["bits"], "unorm_to_uint")
 
 
 def _unorm_to_uint_encode(x: AnyArray, p: Mapping[str, Any]) -> AnyArray:
@@ -346,15 +359,17 @@ _register(OpSpec(
 
 
 def _reversed_z_decode(x: AnyArray, p: Mapping[str, Any]) -> AnyArray:
+    from gbuftools.kernels import reversed_z_depth
+
     d = np.asarray(x, dtype=np.float32)
-    bad = ~np.isfinite(d) | (d < 0)
-    if bad.any():
+    # A parallel kernel; tests/reference.py's numpy version is its oracle, bit for bit.
+    depth, n_bad = reversed_z_depth(d, float(np.float32(p["near"])))
+    if n_bad:
+        bad = ~np.isfinite(d) | (d < 0)
         raise OpInputError(
             f"reversed_z_to_view_depth: device depth must be finite and >= 0, found "
             f"{int(bad.sum())} bad value(s) (e.g. {float(d[bad].flat[0])!r})")
-    near = np.float32(p["near"])
-    with np.errstate(divide="ignore"):
-        return _f32(np.where(d > 0, near / np.where(d > 0, d, 1), np.inf))
+    return depth
 
 
 def _reversed_z_encode(x: AnyArray, p: Mapping[str, Any]) -> AnyArray:

@@ -56,3 +56,64 @@ def test_a_bad_code_falls_back_to_the_array_path_and_its_error(tmp_path: Path) -
     OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}, ch).write(str(path))
     with pytest.raises(InvalidPixelsError, match=r"frame HighresScreenshot00012: channel metallic: 1 valid pixel"):
         list(open_capture(tmp_path, "unreal-bufferviz"))
+
+
+@pytest.mark.parametrize("dump", sorted(DUMPS))
+def test_classifying_from_codes_equals_classifying_decoded_floats(dump: str) -> None:
+    from gbuftools.classify import classify
+    from gbuftools.frame import Frame
+    from gbuftools.rules import load_rules
+
+    capture = open_capture(ROOT / "sample_dumps" / dump, DUMPS[dump].profile)
+    # The richest of the example rule sets this profile can evaluate.
+    for name in ("sample_scene", "cross_engine", "cross_engine_roughness"):
+        rules = load_rules(ROOT / "examples" / "rules" / f"{name}.toml")
+        if set(rules.channels) <= set(capture.profile.decodable):
+            break
+    coded = capture.read(capture.frames[0])
+    floats = Frame(coded.id, {n: coded.channels[n] for n in coded.channels}, coded.valid, coded.meta)
+    assert not floats.coded
+    truth = np.random.default_rng(0).integers(-1, len(rules.classes) + 1, coded.size).astype(np.int32)
+    a_labels, a_conf = classify(coded, rules, truth=truth)
+    b_labels, b_conf = classify(floats, rules, truth=truth)
+    assert np.array_equal(a_labels.labels, b_labels.labels)
+    assert np.array_equal(a_conf.counts, b_conf.counts)
+
+
+def test_an_overshooting_code_on_a_kept_channel_is_an_error(tmp_path: Path) -> None:
+    """A channel kept as codes (never gathered) is still range-checked: a half 1.0625 in the
+    metallic buffer visualisation, on a valid pixel, is caught by the code table's flags and
+    reported with the array path's message."""
+    import OpenEXR
+
+    from gbuftools.errors import InvalidPixelsError
+
+    src = ROOT / "sample_dumps" / "unreal-bufferviz"
+    for p in src.iterdir():
+        (tmp_path / p.name).write_bytes(p.read_bytes())
+    path = tmp_path / "HighresScreenshot00012_Metallic.exr"
+    ch = {k: v.pixels.copy() for k, v in OpenEXR.File(str(path), separate_channels=True).parts[0].channels.items()}
+    capture = open_capture(tmp_path, "unreal-bufferviz")
+    target = next(f for f in capture.frames if f.frame_id == "HighresScreenshot00012")
+    frame = capture.read(target)
+    assert "metallic" in frame.coded
+    y, x = np.argwhere(frame.valid)[0]
+    ch["R"][y, x] = np.float16(1.0625)
+    OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}, ch).write(str(path))
+    message = r"channel metallic: values must lie in \[0.0, 1.0\], found \[0, 1.0625\]"
+    with pytest.raises(InvalidPixelsError, match=message):
+        capture.read(target)
+
+
+def test_code_flags_mark_refused_codes_and_values_outside_the_range() -> None:
+    half = np.dtype(np.float16)
+    key = (half.str, (("one_minus", ()),), np.dtype(np.float32).str)
+    flags = decode_module._code_flags(key, "roughness")
+    code = {v: int(np.array([v], np.float16).view(np.uint16)[0]) for v in (0.25, 2.0, -0.5)}
+    nan_code = int(np.array([np.nan], np.float16).view(np.uint16)[0])
+    assert flags[code[0.25]] == 0
+    assert flags[code[2.0]] == 2 and flags[code[-0.5]] == 2  # 1 - x leaves [0, 1]: breaks on valid pixels
+    assert flags[nan_code] & 1  # refused anywhere
+    depth_key = (half.str, (("reversed_z_to_view_depth", (("near", 10.0),)),), np.dtype(np.float32).str)
+    depth_flags = decode_module._code_flags(depth_key, "depth")
+    assert depth_flags[code[-0.5]] & 1 and depth_flags[code[0.25]] == 0

@@ -1,0 +1,112 @@
+"""The element-wise decode kernels and code-table kernels against their numpy oracles, bit for bit."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from gbuftools import kernels
+from gbuftools.profiles.ops import _codes
+from tests.reference import (
+    classify_confusion_lut_reference,
+    masked_stats_reference,
+    reversed_z_reference,
+    unorm_codes_reference,
+)
+
+# Values a capture can hold, and the ones it should not: codes, ties, overshoots, NaN, Inf.
+_floats = st.one_of(
+    st.floats(-0.0625, 1.0625, width=32),
+    st.integers(0, 4095).map(lambda k: np.float32(k / 4095)),
+    st.sampled_from([np.nan, np.inf, -np.inf, 0.0, -0.0, 1.0, 1.001, -0.001, 0.5 / 255, 2.5 / 255]),
+)
+_arrays = arrays(np.float32, st.integers(0, 300), elements=_floats)
+
+
+@settings(max_examples=150, deadline=None)
+@given(x=_arrays, bits=st.integers(1, 12), threads=st.integers(1, 3))
+def test_unorm_codes_match_the_oracle_and_the_ops_codes(x: np.ndarray, bits: int, threads: int) -> None:
+    codes, outside = kernels.unorm_codes(x, bits, n_threads=threads)
+    want, want_outside = unorm_codes_reference(x, bits)
+    assert outside == want_outside
+    assert np.array_equal(codes, want)
+    inside = (x >= np.float32(-1e-3)) & (x <= np.float32(1 + 1e-3))
+    # Where the op accepts the values, its numpy codes are the kernel's.
+    assert np.array_equal(codes[inside], _codes(x[inside], bits))
+
+
+_depths = st.one_of(st.floats(0, 1, width=32), st.floats(0.0009765625, 1024, width=32),
+                    st.sampled_from([0.0, -0.0, -1e-7, np.nan, np.inf, -np.inf, 1e-38, 1e-45]))
+
+
+@settings(max_examples=100, deadline=None)
+@given(d=arrays(np.float32, st.integers(0, 300), elements=_depths),
+       near=st.floats(0.0009765625, 1024, width=32), threads=st.integers(1, 3))
+def test_reversed_z_matches_the_oracle(d: np.ndarray, near: float, threads: int) -> None:
+    out, bad = kernels.reversed_z_depth(d, near, n_threads=threads)
+    want, want_bad = reversed_z_reference(d, near)
+    assert bad == want_bad
+    ok = np.isfinite(d) & (d >= 0)
+    assert np.array_equal(out[ok], want[ok])
+
+
+@settings(max_examples=100, deadline=None)
+@given(data=st.data(), n=st.integers(0, 400), threads=st.integers(1, 3))
+def test_masked_stats_match_the_oracle(data: st.DataObject, n: int, threads: int) -> None:
+    x = data.draw(arrays(np.float32, n, elements=st.one_of(st.floats(-1e6, 1e6, width=32),
+                                                           st.sampled_from([np.nan, np.inf, -np.inf]))))
+    valid = data.draw(arrays(np.bool_, n))
+    assert kernels.masked_stats(x, valid, n_threads=threads) == masked_stats_reference(x, valid)
+
+
+@pytest.mark.parametrize("dtype", [np.uint8, np.uint16])
+@pytest.mark.parametrize("threads", [1, 2, 3])
+def test_flag_counts_and_gather_int_match_numpy(dtype: type, threads: int) -> None:
+    rng = np.random.default_rng(threads)
+    n_codes = np.iinfo(dtype).max + 1
+    codes = rng.integers(0, n_codes, (37, 53)).astype(dtype)
+    valid = rng.random(codes.shape) < 0.6
+    flags = rng.integers(0, 4, n_codes).astype(np.uint8)
+    f = flags[codes]
+    assert kernels.flag_counts(codes, flags, valid, n_threads=threads) == (
+        int((f & 1).sum()), int(((f >> 1) & 1)[valid].sum()))
+    table = rng.integers(-1, 7, n_codes).astype(np.int32)
+    assert np.array_equal(kernels.gather_int(table, codes, n_threads=threads), table[codes])
+
+
+@settings(max_examples=60, deadline=None)
+@given(data=st.data(), n_channels=st.integers(1, 4), n_boxes=st.integers(0, 64), threads=st.integers(1, 3),
+       eight_bit=st.booleans())
+def test_lut_over_separate_planes_matches_the_oracle(data: st.DataObject, n_channels: int, n_boxes: int,
+                                                     threads: int, eight_bit: bool) -> None:
+    rng = np.random.default_rng(data.draw(st.integers(0, 2**32 - 1)))
+    h, w = 17, 29
+    top = 256 if eight_bit else 65536
+    codes = rng.integers(0, top, (n_channels, h, w)).astype(np.uint8 if eight_bit else np.uint16)
+    values = [rng.random(65536).astype(np.float32) for _ in range(n_channels)]
+    lo = rng.random((n_boxes, n_channels)).astype(np.float32) * 0.6
+    hi = lo + rng.random((n_boxes, n_channels)).astype(np.float32) * 0.6
+    free = rng.random((n_boxes, n_channels)) < 0.2
+    lo[free], hi[free] = -np.inf, np.inf
+    n_classes = int(rng.integers(1, 6))
+    box_class = rng.integers(1, n_classes + 1, n_boxes).astype(np.int32)
+    class_ids = np.arange(n_classes + 1, dtype=np.uint16) * 3
+    valid = rng.random((h, w)) < 0.8
+    gt = rng.integers(-1, n_classes + 1, (h, w)).astype(np.int32)
+    luts = kernels.build_luts(lo, hi, values)
+    got = kernels.classify_planes_lut(tuple(codes), luts, valid, box_class, class_ids, gt, n_threads=threads)
+    labels, confusion = classify_confusion_lut_reference(codes.astype(np.int64), values, lo, hi, box_class,
+                                                         class_ids, gt, valid)
+    assert np.array_equal(got.labels, labels)
+    assert np.array_equal(got.confusion, confusion)
+
+
+def test_planes_of_mixed_code_types_are_refused() -> None:
+    a = np.zeros((2, 2), np.uint8)
+    b = np.zeros((2, 2), np.uint16)
+    with pytest.raises(TypeError, match="all uint8 or all uint16"):
+        kernels.classify_planes_lut((a, b), np.zeros((2, 65536), np.uint64), np.ones((2, 2), bool),
+                                    np.zeros(0, np.int32), np.zeros(1, np.uint16), None)
