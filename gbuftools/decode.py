@@ -243,12 +243,24 @@ def _names(spec: ChannelSpec, raw: RawTarget) -> tuple[dict[str, int] | None, st
     return names, ""
 
 
-def _valid_mask(profile: Profile, channels: Mapping[str, AnyArray], shape: tuple[int, int]) -> BoolArray:
+def _valid_mask(profile: Profile, channels: Mapping[str, AnyArray], coded: Mapping[str, Coded],
+                shape: tuple[int, int]) -> BoolArray:
+    """Pixels with material data. A coded channel's test is evaluated once per code and
+    applied through its codes, so its values are never made for it."""
+    from gbuftools.kernels import and_keep
+
     valid = np.ones(shape, dtype=bool)
-    for name in profile.valid_finite:
-        valid &= np.isfinite(channels[name])
-    for name in profile.valid_nonzero:
-        valid &= channels[name] != 0
+    for names, test in ((profile.valid_finite, np.isfinite), (profile.valid_nonzero, lambda v: v != 0)):
+        for name in names:
+            c = coded.get(name)
+            if c is None:
+                valid &= test(channels[name])
+            else:
+                table = c.table
+                with np.errstate(invalid="ignore"):
+                    keep = np.ones(table.shape, bool) if table.dtype.kind == "u" and test is np.isfinite \
+                        else np.asarray(test(table), bool)
+                and_keep(valid, c.codes, keep)
     return valid
 
 
@@ -359,25 +371,29 @@ def decode(profile: Profile, targets: Mapping[str, RawTarget], *, camera: Mappin
         if name in absent:
             raise CaptureError(f"frame {frame_id}: channel {name!r} defines which pixels are valid, "
                                f"but {absent[name]}")
-    # Channels that define validity or feed a derived channel are needed as arrays now;
-    # the others stay as codes until something reads them.
-    eager = {*profile.valid_finite, *profile.valid_nonzero,
-             *(i for n in names if n in profile.derived for i in profile.derived[n].inputs)}
+    # Channels that feed a derived channel are needed as arrays now; the others stay as
+    # codes until something reads them.
+    eager = {i for n in names if n in profile.derived for i in profile.derived[n].inputs}
     for name in [n for n in coded if n in eager]:
         spec = profile.channels[name]
         out[name] = _materialise(spec, targets[spec.target], camera, f"frame {frame_id}: channel {name}",
                                  coded.pop(name))
     size = next(iter(targets.values())).size
-    valid = _valid_mask(profile, out, size)
-    for name in list(coded):
+    valid = _valid_mask(profile, out, coded, size)
+    kept = list(coded)
+    flags = []
+    for name in kept:
         spec = profile.channels[name]
-        raw = targets[spec.target]
-        key = _table_key(spec, raw, camera)
+        key = _table_key(spec, targets[spec.target], camera)
         assert key is not None
-        n_refused, n_breaking = flag_counts(coded[name].codes, _code_flags(key, name), valid)
+        flags.append(_code_flags(key, name))
+    counts = flag_counts(tuple(coded[n].codes for n in kept), tuple(flags), valid)
+    for name, (n_refused, n_breaking) in zip(kept, counts, strict=True):
         if n_refused or n_breaking:
             # Rare: make the array, whose path raises the error that names the problem.
-            out[name] = _materialise(spec, raw, camera, f"frame {frame_id}: channel {name}", coded.pop(name))
+            spec = profile.channels[name]
+            out[name] = _materialise(spec, targets[spec.target], camera, f"frame {frame_id}: channel {name}",
+                                     coded.pop(name))
     for name, arr in out.items():
         spec = profile.channels[name]
         _check_range(name, arr, valid, f"frame {frame_id}: channel {name}",

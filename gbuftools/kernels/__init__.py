@@ -17,7 +17,7 @@ from gbuftools.kernels._classify import default_thread_count, run_classify, run_
 from gbuftools.kernels._classify import threads as _threads_ctx
 
 __all__ = ["ClassifyResult", "build_luts", "classify_confusion", "classify_confusion_lut",
-           "classify_planes_lut", "flag_counts", "gather_codes", "gather_int", "masked_stats",
+           "classify_planes_lut", "and_keep", "flag_counts", "gather_codes", "gather_int", "masked_stats",
            "octahedral_decode", "reversed_z_depth", "unorm_codes"]
 
 
@@ -320,21 +320,51 @@ def classify_confusion_lut(
     return classify_planes_lut(tuple(codes), luts, valid, box_class, class_ids, gt, n_threads=n_threads)
 
 
-def flag_counts(codes: NDArray[Any], flags: NDArray[np.uint8], valid: NDArray[np.bool_], *,
-                n_threads: int | None = None) -> tuple[int, int]:
-    """``(n_any, n_valid)``: pixels anywhere whose code has bit 0 of ``flags[code]`` set, and
-    pixels where ``valid`` whose code has bit 1 set (``flags`` lists every code)."""
-    from gbuftools.kernels._gather import flag_counts as kernel
+def flag_counts(codes: tuple[NDArray[Any], ...], flags: tuple[NDArray[np.uint8], ...], valid: NDArray[np.bool_], *,
+                n_threads: int | None = None) -> list[tuple[int, int]]:
+    """Per channel, ``(n_any, n_valid)``: pixels anywhere whose code has bit 0 of
+    ``flags[c][code]`` set, and pixels where ``valid`` whose code has bit 1 set. One
+    parallel pass over all channels; ``flags[c]`` lists every code of ``codes[c]``."""
+    from gbuftools.kernels._gather import flag_counts_planes
+
+    if not isinstance(codes, tuple) or len(codes) != len(flags):
+        raise TypeError("codes, flags: expected tuples of equal length")
+    if not codes:
+        return []
+    codes = tuple(_codes_arg(c) for c in codes)
+    table = np.zeros((len(flags), LUT_SIZE), np.uint8)
+    for c, (f, cd) in enumerate(zip(flags, codes, strict=True)):
+        n_codes = np.iinfo(cd.dtype).max + 1
+        if f.dtype != np.uint8 or f.ndim != 1 or f.shape[0] < n_codes:
+            raise TypeError(f"flags[{c}]: expected uint8 with an entry per {cd.dtype} code, found "
+                            f"{f.dtype} {f.shape}")
+        if cd.shape != valid.shape:
+            raise TypeError(f"codes[{c}]: expected shape {valid.shape}, found {cd.shape}")
+        table[c, :n_codes] = f[:n_codes]
+    if len({c.dtype for c in codes}) > 1:
+        codes = tuple(c.astype(np.uint16) for c in codes)
+    if valid.dtype != np.bool_:
+        raise TypeError(f"valid: expected bool, found {valid.dtype}")
+    n_chunks = _thread_count(n_threads)
+    parts = np.zeros((n_chunks, len(codes), 2), np.int64)
+    with _threads_ctx(n_chunks) as n:
+        flag_counts_planes(tuple(_readonly(c.reshape(-1)) for c in codes), _readonly(table),
+                           _readonly(np.ascontiguousarray(valid).reshape(-1)), parts, n)
+    return [(int(a), int(v)) for a, v in parts.sum(axis=0)]
+
+
+def and_keep(valid: NDArray[np.bool_], codes: NDArray[Any], keep: NDArray[np.bool_], *,
+             n_threads: int | None = None) -> None:
+    """In place, ``valid &= keep[codes]`` (``valid`` C-contiguous bool, ``keep`` one entry per code)."""
+    from gbuftools.kernels._gather import and_keep as kernel
 
     codes = _codes_arg(codes)
-    if flags.dtype != np.uint8 or flags.ndim != 1 or flags.shape[0] < np.iinfo(codes.dtype).max + 1:
-        raise TypeError(f"flags: expected uint8 with an entry per {codes.dtype} code, found {flags.dtype} "
-                        f"{flags.shape}")
-    if valid.dtype != np.bool_ or valid.shape != codes.shape:
-        raise TypeError(f"valid: expected bool of shape {codes.shape}, found {valid.dtype} {valid.shape}")
+    if valid.dtype != np.bool_ or not valid.flags.c_contiguous or valid.shape != codes.shape:
+        raise TypeError(f"valid: expected C-contiguous bool of shape {codes.shape}")
+    if keep.dtype != np.bool_ or keep.ndim != 1 or keep.shape[0] < np.iinfo(codes.dtype).max + 1:
+        raise TypeError(f"keep: expected bool with an entry per {codes.dtype} code, found {keep.dtype} {keep.shape}")
     with _threads_ctx(_thread_count(n_threads)) as n:
-        a, v = kernel(codes.reshape(-1), np.ascontiguousarray(flags), np.ascontiguousarray(valid).reshape(-1), n)
-    return int(a), int(v)
+        kernel(valid.reshape(-1), codes.reshape(-1), np.ascontiguousarray(keep), n)
 
 
 def gather_int(table: NDArray[np.int32], codes: NDArray[Any], *, n_threads: int | None = None) -> NDArray[np.int32]:

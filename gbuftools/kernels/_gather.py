@@ -49,30 +49,41 @@ def gather_uint(table: NDArray[np.uint32], codes: NDArray[np.uint16], out: NDArr
     return bool(bad.any())
 
 
-def _flag_sig(codes: types.Type) -> types.Signature:
-    return types.UniTuple(types.int64, 2)(
-        types.Array(codes, 1, "C", readonly=True), types.Array(types.uint8, 1, "C", readonly=True),
-        types.Array(types.boolean, 1, "C", readonly=True), types.int64)
-
-
-@njit([_flag_sig(types.uint16), _flag_sig(types.uint8)], **PARALLEL_NJIT)
-def flag_counts(codes: NDArray[np.uint16], flags: NDArray[np.uint8], valid: NDArray[np.bool_],
-                n_chunks: int) -> tuple[int, int]:
-    """(pixels whose code has flag bit 0, anywhere; valid pixels whose code has flag bit 1)."""
-    n = codes.shape[0]
+@njit(**PARALLEL_NJIT)
+def flag_counts_planes(codes: tuple[NDArray[np.uint16], ...], flags: NDArray[np.uint8], valid: NDArray[np.bool_],
+                       parts: NDArray[np.int64], n_chunks: int) -> None:
+    """Per channel c, into ``parts[t, c]``: (pixels whose code has bit 0 of ``flags[c, code]``,
+    anywhere; valid pixels whose code has bit 1). One pass over every channel's codes;
+    compiled on first use per channel count and code type."""
+    n = valid.shape[0]
     step = (n + n_chunks - 1) // n_chunks
-    anywhere = np.zeros(n_chunks, np.int64)
-    on_valid = np.zeros(n_chunks, np.int64)
     for t in prange(n_chunks):
-        a = 0
-        v = 0
+        for c in range(len(codes)):
+            row = codes[c]
+            table = flags[c]
+            a = 0
+            v = 0
+            for i in range(t * step, min(n, (t + 1) * step)):
+                f = table[row[i]]
+                a += f & 1
+                v += (f >> 1) & valid[i]
+            parts[t, c, 0] = a
+            parts[t, c, 1] = v
+
+
+def _keep_sig(codes: types.Type) -> types.Signature:
+    return types.void(types.Array(types.boolean, 1, "C"), types.Array(codes, 1, "C", readonly=True),
+                      types.Array(types.boolean, 1, "C", readonly=True), types.int64)
+
+
+@njit([_keep_sig(types.uint16), _keep_sig(types.uint8)], **PARALLEL_NJIT)
+def and_keep(valid: NDArray[np.bool_], codes: NDArray[np.uint16], keep: NDArray[np.bool_], n_chunks: int) -> None:
+    """valid &= keep[codes]: a validity predicate of a coded channel, without its values."""
+    n = valid.shape[0]
+    step = (n + n_chunks - 1) // n_chunks
+    for t in prange(n_chunks):
         for i in range(t * step, min(n, (t + 1) * step)):
-            f = flags[codes[i]]
-            a += f & 1
-            v += (f >> 1) & valid[i]
-        anywhere[t] = a
-        on_valid[t] = v
-    return anywhere.sum(), on_valid.sum()
+            valid[i] = valid[i] & keep[codes[i]]
 
 
 @njit([types.void(types.Array(types.int32, 1, "C", readonly=True), types.Array(c, 1, "C", readonly=True),

@@ -64,15 +64,23 @@ def test_masked_stats_match_the_oracle(data: st.DataObject, n: int, threads: int
 
 @pytest.mark.parametrize("dtype", [np.uint8, np.uint16])
 @pytest.mark.parametrize("threads", [1, 2, 3])
-def test_flag_counts_and_gather_int_match_numpy(dtype: type, threads: int) -> None:
+def test_flag_counts_and_keep_and_gather_int_match_numpy(dtype: type, threads: int) -> None:
     rng = np.random.default_rng(threads)
     n_codes = np.iinfo(dtype).max + 1
     codes = rng.integers(0, n_codes, (37, 53)).astype(dtype)
     valid = rng.random(codes.shape) < 0.6
     flags = rng.integers(0, 4, n_codes).astype(np.uint8)
     f = flags[codes]
-    assert kernels.flag_counts(codes, flags, valid, n_threads=threads) == (
-        int((f & 1).sum()), int(((f >> 1) & 1)[valid].sum()))
+    other = rng.integers(0, 256, codes.shape).astype(np.uint8)
+    other_flags = rng.integers(0, 4, 256).astype(np.uint8)
+    g = other_flags[other]
+    assert kernels.flag_counts((codes, other), (flags, other_flags), valid, n_threads=threads) == [
+        (int((f & 1).sum()), int(((f >> 1) & 1)[valid].sum())),
+        (int((g & 1).sum()), int(((g >> 1) & 1)[valid].sum()))]
+    keep = rng.random(n_codes) < 0.5
+    out = valid.copy()
+    kernels.and_keep(out, codes, keep, n_threads=threads)
+    assert np.array_equal(out, valid & keep[codes])
     table = rng.integers(-1, 7, n_codes).astype(np.int32)
     assert np.array_equal(kernels.gather_int(table, codes, n_threads=threads), table[codes])
 
