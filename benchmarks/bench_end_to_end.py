@@ -34,12 +34,14 @@ from gbuftools.synthetic import render_scene
 RULES = ROOT / "examples" / "rules" / "sample_scene.toml"
 
 
-def write_frames(folder: pathlib.Path, n: int, compression: OpenEXR.Compression) -> None:
+def write_frames(folder: pathlib.Path, n: int, compression: OpenEXR.Compression, *, scale: int = 1) -> None:
+    """``n`` Unreal frames of 1920x1080 times ``scale`` (a 1080p render repeated per pixel)."""
     profile = load_profile("unreal-gbuffer")
     folder.mkdir(parents=True, exist_ok=True)
     for i in range(n):
         frame = render_scene(1920, 1080, frame_index=i * 7, supersample=1)
-        stored = encode(profile, scene_channels(frame), camera={"near": 10.0})
+        channels = {k: np.repeat(np.repeat(v, scale, 0), scale, 1) for k, v in scene_channels(frame).items()}
+        stored = encode(profile, channels, camera={"near": 10.0})
         for target, comps in stored.items():
             dtype = np.float32 if target in ("SceneDepth", "CustomStencil") else np.float16
             OpenEXR.File({"compression": compression, "type": OpenEXR.scanlineimage},

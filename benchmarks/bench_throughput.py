@@ -22,8 +22,17 @@ import time
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 RULES = ROOT / "examples" / "rules" / "sample_scene.toml"
 
+# Peak RSS is read from VmHWM, the high-water mark of this process's own address space:
+# getrusage's ru_maxrss survives exec and so can report the parent's peak (a parent that
+# just rendered the frames) instead of the worker's.
 WORKER = r"""
 import json, resource, sys, time
+def peak_kb():
+    try:
+        with open("/proc/self/status") as fh:
+            return next(int(l.split()[1]) for l in fh if l.startswith("VmHWM:"))
+    except (OSError, StopIteration):
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 sys.path.insert(0, {root!r})
 from gbuftools.pipeline import open_capture, score_frame, warm_up
 from gbuftools.rules import load_rules
@@ -32,12 +41,12 @@ rules = load_rules({rules!r})
 cap = open_capture({folder!r}, load_profile("unreal-gbuffer"), channels=[*rules.channels, "stencil"])
 frames = [f for i, f in enumerate(cap.frames) if i % {stride} == {offset}] * {repeat}
 warm_up()
-base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+base = peak_kb()
 t0 = time.perf_counter()
 for f in frames:
     score_frame(cap, f, rules)
 print(json.dumps({{"seconds": time.perf_counter() - t0, "frames": len(frames),
-                  "peak_kb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, "base_kb": base,
+                  "peak_kb": peak_kb(), "base_kb": base,
                   "targets": cap.targets}}))
 """
 
