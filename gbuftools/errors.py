@@ -53,3 +53,7 @@ class OutputError(GbufError, OSError):
 
 class OutputExistsError(OutputError, FileExistsError):
     """An output file exists and ``overwrite`` was not asked for."""
+
+
+class GateError(GbufError, ValueError):
+    """A regression gate cannot be evaluated: an unknown metric or class, or a file that is not a report."""

@@ -21,6 +21,7 @@ from gbuftools.classify import LabelMap, class_names, classify, truth_from_chann
 from gbuftools.decode import channels_to_decode, decode, read_frame_targets, run_checks
 from gbuftools.errors import (
     CaptureError,
+    GbufError,
     LossyCompressionWarning,
     NoMatchingProfileError,
     OutputError,
@@ -242,6 +243,8 @@ def staged_output(out: Path, names: Iterable[str], *, overwrite: bool) -> Iterat
         yield staging
         for name in names:
             (staging / name).replace(out / name)
+    except GbufError:
+        raise  # a bad frame read inside the block (CaptureError is an OSError too) keeps its message
     except OSError as err:
         raise OutputError(f"{out}: cannot write outputs: {err.strerror or err}") from err
     finally:

@@ -74,9 +74,9 @@ def cli(ctx: click.Context, verbose: int, quiet: bool, debug: bool) -> None:
 
 
 def _register() -> None:
-    from gbuftools.cli import bench, decode, evaluate, inspect, profiles, segment
+    from gbuftools.cli import bench, compare, decode, evaluate, inspect, profiles, segment
 
-    for module in (profiles, inspect, decode, segment, evaluate, bench):
+    for module in (profiles, inspect, decode, segment, evaluate, compare, bench):
         cli.add_command(module.command)
 
 

@@ -61,3 +61,18 @@ capture_argument = click.argument("capture", type=click.Path(path_type=Path))
 overwrite_option = click.option("--overwrite", is_flag=True, help="Replace existing output files.")
 json_option = click.option("--json", "as_json", is_flag=True,
                            help="Print one JSON document on stdout instead of a table.")
+
+
+def gate_values(values: tuple[str, ...], flag: str) -> list[tuple[Any, float]]:
+    """``METRIC=VALUE`` gates; a malformed one is a usage error (exit 2)."""
+    from gbuftools.errors import GateError
+    from gbuftools.gates import parse_gate
+
+    try:
+        return [parse_gate(v, flag) for v in values]
+    except GateError as err:
+        raise click.BadParameter(str(err), param_hint=flag) from None
+
+
+junit_option = click.option("--junit", type=click.Path(dir_okay=False, path_type=Path),
+                            help="Write each gate (and each failed frame) as a JUnit XML test case.")

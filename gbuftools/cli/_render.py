@@ -134,3 +134,31 @@ def bench(doc: dict[str, Any]) -> None:
     click.echo(_table(rows, ["stage", "ms/frame", "x bare read"]))
     fps = doc["frames_per_second"]
     click.echo(f"{fps:.1f} frames/s" if fps else "no time measured")
+
+
+def gates(results: list[Any]) -> None:
+    """One line per gate: PASS/FAIL and what was measured against what."""
+    for g in results:
+        click.echo(f"{'PASS' if g.passed else 'FAIL'}  {g.kind:<10} {g.message}")
+
+
+def comparison(c: Any, n_frames: int) -> None:
+    rows = []
+    for name, metrics in c.classes.items():
+        for m, v in metrics.items():
+            rows.append([name, m, _fmt(v["baseline"]), _fmt(v["candidate"]), _fmt(v["drop"])])
+    click.echo(_table(rows, ["class", "metric", "baseline", "candidate", "drop"]))
+    worse = [f for f in c.frames if (f["pixel_accuracy"]["drop"] or 0) > 0][:n_frames]
+    if worse:
+        click.echo(f"\nframes that got worse (worst {len(worse)} by pixel accuracy):")
+        click.echo(_table([[f["frame"], _fmt(f["pixel_accuracy"]["baseline"], True),
+                            _fmt(f["pixel_accuracy"]["candidate"], True), _fmt(f["pixel_accuracy"]["drop"], True),
+                            _fmt(f["mean_iou"]["drop"])] for f in worse],
+                          ["frame", "baseline acc", "candidate acc", "acc drop", "mean IoU drop"]))
+    else:
+        click.echo("\nno frame got worse")
+    for label, names in (("only in the baseline", c.only_in_baseline), ("only in the candidate", c.only_in_candidate)):
+        if names:
+            click.echo(f"frames {label}: {', '.join(names[:20])}" + (" …" if len(names) > 20 else ""))
+    click.echo("")
+    gates(c.gates)

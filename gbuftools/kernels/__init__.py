@@ -16,9 +16,21 @@ from numpy.typing import NDArray
 from gbuftools.kernels._classify import default_thread_count, run_classify, run_lut_planes
 from gbuftools.kernels._classify import threads as _threads_ctx
 
-__all__ = ["ClassifyResult", "build_luts", "classify_confusion", "classify_confusion_lut",
-           "classify_planes_lut", "and_keep", "flag_counts", "gather_codes", "gather_int", "masked_stats",
-           "octahedral_decode", "reversed_z_depth", "unorm_codes"]
+__all__ = [
+    "ClassifyResult",
+    "and_keep",
+    "build_luts",
+    "classify_confusion",
+    "classify_confusion_lut",
+    "classify_planes_lut",
+    "flag_counts",
+    "gather_codes",
+    "gather_int",
+    "masked_stats",
+    "octahedral_decode",
+    "reversed_z_depth",
+    "unorm_codes",
+]
 
 
 @dataclass(frozen=True, slots=True)
