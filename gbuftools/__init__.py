@@ -19,9 +19,21 @@ from gbuftools.profiles import Profile, discover, load_profile
 from gbuftools.report import Report
 from gbuftools.rules import RuleSet, load_rules
 
+# The dataset writers and the rule fitter bring scikit-image, pycocotools, scikit-learn and
+# matplotlib with them when used; they load on first access, not with the package.
+_LAZY = {"export_dir": "gbuftools.export.run", "fit_rules": "gbuftools.fit.learn"}
+
+
+def __getattr__(name: str) -> object:
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'gbuftools' has no attribute {name!r}")
+
 __all__ = [
     "CHANNELS", "Capture", "Confusion", "Frame", "FrameMeta", "GbufError", "LabelMap", "Profile",
     "Report", "RuleSet", "__version__", "classify", "decode", "decode_dir", "discover", "encode",
-    "evaluate_dir", "inspect_dir", "load_profile", "load_rules", "match_profile", "open_capture",
-    "segment_dir", "truth_from_channel", "truth_from_labels",
+    "evaluate_dir", "export_dir", "fit_rules", "inspect_dir", "load_profile", "load_rules", "match_profile",
+    "open_capture", "segment_dir", "truth_from_channel", "truth_from_labels",
 ]

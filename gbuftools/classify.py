@@ -153,7 +153,8 @@ def truth_from_labels(labels: AnyArray, rules: RuleSet, *, source: str) -> Index
     return _lookup(labels.astype(np.uint16) if labels.max(initial=0) < 65536 else labels, keys, mapped, 0)
 
 
-def _ignore_in_eval(truth: IndexArray, rules: RuleSet) -> IndexArray:
+def ignore_in_eval(truth: IndexArray, rules: RuleSet) -> IndexArray:
+    """Truth with the pixels of ``ignore_in_eval`` classes set to -1 (ignored)."""
     skip = [i + 1 for i, c in enumerate(rules.classes) if c.ignore_in_eval]
     return np.where(np.isin(truth, skip), -1, truth).astype(np.int32) if skip else truth
 
@@ -232,7 +233,7 @@ def classify(frame: Frame, rules: RuleSet, *, truth: IndexArray | None = None,
         if truth.shape != frame.size:
             raise CaptureError(f"frame {frame.id}: ground truth is {truth.shape[0]}x{truth.shape[1]} "
                                f"but the frame is {frame.size[0]}x{frame.size[1]} (height x width)")
-        truth = np.ascontiguousarray(_ignore_in_eval(truth, rules), dtype=np.int32)
+        truth = np.ascontiguousarray(ignore_in_eval(truth, rules), dtype=np.int32)
     from_codes = _code_inputs(frame, rules, compiled.refs, compiled.lo, compiled.hi)
     if from_codes is not None:
         # Straight from the stored codes through per-code box tables: the same labels as

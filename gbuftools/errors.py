@@ -55,5 +55,13 @@ class OutputExistsError(OutputError, FileExistsError):
     """An output file exists and ``overwrite`` was not asked for."""
 
 
+class FitError(GbufError, ValueError):
+    """Rules cannot be fitted: a bad class, channel or holdout option, or a class with no pixels."""
+
+
+class ExportError(GbufError, ValueError):
+    """A dataset export cannot be made as asked (a class id a format cannot hold, an unknown format)."""
+
+
 class GateError(GbufError, ValueError):
     """A regression gate cannot be evaluated: an unknown metric or class, or a file that is not a report."""

@@ -139,7 +139,8 @@ def _frames(profile: Profile, path: str | Path, needed: Iterable[str]) -> list[F
                        needed=needed, profile_id=profile.id)
 
 
-def _label_file(gt_dir: Path, frame_id: str) -> Path:
+def label_file(gt_dir: Path, frame_id: str) -> Path:
+    """The label image ``<gt_dir>/<frame>.{png,tif,tiff}`` of a frame."""
     for ext in LABEL_EXTENSIONS:
         candidate = gt_dir / f"{frame_id}.{ext}"
         if candidate.is_file():
@@ -156,6 +157,19 @@ def rules_channels(rules: RuleSet, *, gt_dir: Path | None) -> list[str]:
     return names
 
 
+def frame_truth(frame: Frame, rules: RuleSet, gt_dir: Path | None) -> IndexArray:
+    """Truth class indices (0 = none, -1 = ignored) of a decoded frame, as ``evaluate`` reads them:
+    the rules' ``[ground_truth]`` channel, or the label image in ``gt_dir``."""
+    if gt_dir is None:
+        return truth_from_channel(frame, rules)
+    path = label_file(gt_dir, frame.id)
+    labels = read_label_image(path)
+    if labels.shape != frame.size:
+        raise CaptureError(f"{path}: label image is {labels.shape[0]}x{labels.shape[1]} but frame {frame.id} is "
+                           f"{frame.size[0]}x{frame.size[1]}")
+    return truth_from_labels(labels, rules, source=str(path))
+
+
 def score_frame(capture: Capture, frame: FrameFiles, rules: RuleSet, *,
                 gt_dir: Path | None = None) -> tuple[Frame, LabelMap, FrameResult]:
     """Read, decode, classify and score one frame."""
@@ -164,7 +178,7 @@ def score_frame(capture: Capture, frame: FrameFiles, rules: RuleSet, *,
     t0 = time.perf_counter()
     truth: IndexArray
     if gt_dir is not None:
-        label_path = _label_file(gt_dir, frame.frame_id)
+        label_path = label_file(gt_dir, frame.frame_id)
         labels = read_label_image(label_path)
         if labels.shape != decoded.size:
             raise CaptureError(f"{label_path}: label image is {labels.shape[0]}x{labels.shape[1]} but "
@@ -440,7 +454,9 @@ __all__ = [
     "decode_dir",
     "evaluate_dir",
     "frame_to_exr_channels",
+    "frame_truth",
     "inspect_dir",
+    "label_file",
     "match_profile",
     "open_capture",
     "preview",

@@ -397,6 +397,7 @@ class _Scene:
     prim_kind: list[str]
     prim_data: list[dict]
     builders: list[Callable[[_Hits, int], None]]
+    foliage_overlap: bool = False
 
 
 def _place(rng: np.random.Generator, placed: list[tuple[float, float, float]],
@@ -415,9 +416,10 @@ def _unit(v: np.ndarray) -> np.ndarray:
     return v / np.linalg.norm(v)
 
 
-def _build_scene(seed: int) -> _Scene:
+def _build_scene(seed: int, foliage_overlap: bool = False) -> _Scene:
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0x6B7566]))
-    sc = _Scene(objects=[], prim_object=[], prim_kind=[], prim_data=[], builders=[])
+    sc = _Scene(objects=[], prim_object=[], prim_kind=[], prim_data=[], builders=[],
+                foliage_overlap=foliage_overlap)
 
     def add_object(name: str, stencil: int, per_object: int,
                    footprint: tuple[float, float, float]) -> int:
@@ -464,12 +466,13 @@ def _build_scene(seed: int) -> _Scene:
     for pi, (xr, yr) in enumerate(plant_slots):
         px, py = _place(rng, placed, xr, yr, 45.0)
         plant = add_object(f"plant_{pi + 1}", pi + 1, 0, (px, py, 6.0))
-        _add_plant(rng, plant, np.array([px, py, 0.0]), foliage=(pi == 1), add_prim=add_prim)
+        _add_plant(rng, plant, np.array([px, py, 0.0]), foliage=(pi == 1), add_prim=add_prim,
+                   overlap=foliage_overlap)
     return sc
 
 
 def _add_plant(rng: np.random.Generator, obj: int, root: np.ndarray, foliage: bool,
-               add_prim: Callable[..., None]) -> None:
+               add_prim: Callable[..., None], overlap: bool = False) -> None:
     """One plant: a main stem, angled branch stems, and dozens of almond-shaped leaves."""
     height = rng.uniform(85.0, 110.0)
     z_axis = np.array([0.0, 0.0, 1.0])
@@ -511,11 +514,22 @@ def _add_plant(rng: np.random.Generator, obj: int, root: np.ndarray, foliage: bo
         # A few leaves far from the mean give the specular distribution real outlier tails.
         if rng.random() < 0.06:
             spec += rng.choice([-1.0, 1.0]) * rng.uniform(0.06, 0.12)
+        # Drawn in the order the default scene always drew them, so it stays bit-identical.
+        tint = rng.uniform(0.75, 1.2, 3) * np.array([1.0, 1.0, 0.9])
+        rough = rng.uniform(0.57, 0.68)
+        if overlap:
+            # Two leaf populations, as real foliage mixes glossy young leaves with dull old
+            # ones: one as rough as the crate but with the leaves' low specular, the other
+            # with the masonry's specular and roughness at the ground's smooth end.
+            if j % 2 == 0:
+                rough = 0.38 + (rough - 0.57) * (0.12 / 0.11)
+            else:
+                rough = 0.60 + (rough - 0.57) * (0.10 / 0.11)
+                spec = 0.5 + (spec - 0.35)
         add_prim(obj, "leaf", lambda h, p, b=at, a=along, n=normal, ln=length, w=width:
                  _hit_leaf(h, p, b, a, n, ln, w),
                  plant_root=root, plant_height=height, foliage=foliage,
-                 tint=rng.uniform(0.75, 1.2, 3) * np.array([1.0, 1.0, 0.9]),
-                 rough=rng.uniform(0.57, 0.68), spec=spec)
+                 tint=tint, rough=rough, spec=spec)
 
 
 # ------------------------------------------------------------------------- materials
@@ -569,7 +583,8 @@ def _materials(sc: _Scene, h: _Hits, seed: int) -> tuple[np.ndarray, ...]:
             fx, fy, fr = ob.footprint
             d = np.maximum(np.hypot(p[0] - fx, p[1] - fy) - fr, 0.0)
             a *= (1.0 - 0.45 * np.exp(-d / (12.0 + 0.6 * fr))).astype(f32)
-        put(sel, col, 0.8 + 0.1 * n1[0] + 0.04 * n2[1], 0.0, 0.5, a)
+        ground_spec = 0.5 + 0.04 * n2[2] if sc.foliage_overlap else 0.5
+        put(sel, col, 0.8 + 0.1 * n1[0] + 0.04 * n2[1], 0.0, ground_spec, a)
 
     sel = hkind == 1
     if sel.any():
@@ -597,7 +612,8 @@ def _materials(sc: _Scene, h: _Hits, seed: int) -> tuple[np.ndarray, ...]:
         col = col * np.where(planks, 0.55, 1.0) * (1.0 + 0.08 * fine[0])
         edge = np.maximum(np.abs(uv[0][sel]), np.abs(uv[1][sel]))
         a = 1.0 - 0.35 * np.clip((edge - 0.9) / 0.1, 0.0, 1.0) - 0.3 * planks
-        put(sel, col, 0.45 + 0.12 * grain[1] + 0.03 * fine[1], 0.0, 0.5, a)
+        crate_spec = 0.5 + 0.04 * fine[2] if sc.foliage_overlap else 0.5
+        put(sel, col, 0.45 + 0.12 * grain[1] + 0.03 * fine[1], 0.0, crate_spec, a)
 
     sel = hkind == 3
     if sel.any():
@@ -605,7 +621,8 @@ def _materials(sc: _Scene, h: _Hits, seed: int) -> tuple[np.ndarray, ...]:
         n1 = _fbm(p, 14.0, seed + 41, 5)
         n2 = _fbm(p, 3.0, seed + 42, 2)
         col = np.array([0.24, 0.24, 0.25], np.float32)[:, None] * (1.0 + 0.4 * n1[0] + 0.2 * n2[0])
-        put(sel, col, 0.9 + 0.12 * n1[1] + 0.03 * n2[1], 0.0, 0.5, 0.8 + 0.35 * n1[2])
+        rock_spec = 0.5 + 0.04 * n2[2] if sc.foliage_overlap else 0.5
+        put(sel, col, 0.9 + 0.12 * n1[1] + 0.03 * n2[1], 0.0, rock_spec, 0.8 + 0.35 * n1[2])
         # Bump the smooth ellipsoids so the rock shades as a rough stone.
         eps = 1.5
         g = [(_fbm(p + eps * np.eye(3)[k][:, None], 14.0, seed + 43, 3)[0]
@@ -651,6 +668,9 @@ def _materials(sc: _Scene, h: _Hits, seed: int) -> tuple[np.ndarray, ...]:
         r = rbase[plist] + 0.06 * n1[1]
         s = sbase[plist] + 0.02 * n1[2]
         m = np.clip(0.0025 + 0.005 * n1[0], 0.0, 0.005)
+        if sc.foliage_overlap:
+            # Real foliage is a dielectric: no stray metallic code to tell it by.
+            m = np.zeros_like(m)
         put(sel, col, r, m, s, a)
 
     hit = prim >= 0
@@ -709,7 +729,7 @@ def _shade(base, rough, metal, spec, ao, normal, view_dir, foliage):
 
 
 def render_scene(width: int = 320, height: int = 180, *, frame_index: int = 0, seed: int = 0,
-                 supersample: int = 3) -> SyntheticFrame:
+                 supersample: int = 3, foliage_overlap: bool = False) -> SyntheticFrame:
     """Ray-cast the synthetic scene into canonical G-buffer channels.
 
     Parameters
@@ -727,6 +747,13 @@ def render_scene(width: int = 320, height: int = 180, *, frame_index: int = 0, s
         over the samples that hit geometry (normals renormalised); depth, ids, stencil,
         shading model and per-object flags come from the sample nearest the pixel
         centre, which also decides whether the pixel is sky.
+    foliage_overlap : bool
+        The scene where one box per class is not enough (for fitting rules): the
+        leaves form two populations, one as rough as the crate (with the leaves' low
+        specular), one with the specular of the ground and roughness overlapping the
+        ground's smooth end, and ground, crate and rock get specular noise, so only a
+        union of boxes (or base colour) separates the plants from the rest. False
+        (the default) renders the sample dumps' scene, unchanged.
 
     Returns
     -------
@@ -752,7 +779,7 @@ def render_scene(width: int = 320, height: int = 180, *, frame_index: int = 0, s
     s = int(supersample)
     cam = _make_camera(frame_index, width, height)
     hits = _Hits(cam, height * s, width * s)
-    scene = _build_scene(seed)
+    scene = _build_scene(seed, foliage_overlap)
     for prim, builder in enumerate(scene.builders):
         builder(hits, prim)
 

@@ -74,9 +74,25 @@ def cli(ctx: click.Context, verbose: int, quiet: bool, debug: bool) -> None:
 
 
 def _register() -> None:
-    from gbuftools.cli import bench, compare, decode, evaluate, inspect, profiles, segment
+    from gbuftools.cli import (
+        bench,
+        compare,
+        decode,
+        drift,
+        evaluate,
+        explain,
+        export,
+        fit,
+        histogram,
+        inspect,
+        preview,
+        profiles,
+        segment,
+        sensitivity,
+    )
 
-    for module in (profiles, inspect, decode, segment, evaluate, compare, bench):
+    for module in (profiles, inspect, decode, segment, evaluate, compare, preview, export, bench,
+                   fit, explain, sensitivity, histogram, drift):
         cli.add_command(module.command)
 
 

@@ -76,3 +76,6 @@ def gate_values(values: tuple[str, ...], flag: str) -> list[tuple[Any, float]]:
 
 junit_option = click.option("--junit", type=click.Path(dir_okay=False, path_type=Path),
                             help="Write each gate (and each failed frame) as a JUnit XML test case.")
+
+gt_dir_option = click.option("--gt-dir", type=click.Path(file_okay=False, path_type=Path),
+                             help="Folder of label images <frame>.png holding class ids; overrides [ground_truth].")

@@ -15,6 +15,7 @@ from gbuftools.cli._options import (
     profile_option,
     resolve_profile,
 )
+from gbuftools.cli._progress import frame_bar, frames_in
 from gbuftools.pipeline import decode_dir
 
 log = logging.getLogger("gbuftools")
@@ -30,7 +31,8 @@ log = logging.getLogger("gbuftools")
 def command(capture: Path, profile: str, options: tuple[str, ...], camera: tuple[str, ...],
             output: Path, overwrite: bool) -> None:
     """Decode every frame into canonical channels, OUTPUT/<frame>.exr."""
-    written = decode_dir(capture, output, profile=resolve_profile(profile, options),
-                         camera=camera_values(camera), overwrite=overwrite,
-                         progress=lambda f: log.info("decoded frame %s", f))
+    prof = resolve_profile(profile, options)
+    with frame_bar("decoded", frames_in(capture, prof)) as progress:
+        written = decode_dir(capture, output, profile=prof, camera=camera_values(camera), overwrite=overwrite,
+                             progress=progress)
     log.info("wrote %d file(s) to %s", len(written), output)

@@ -7,18 +7,22 @@ from pathlib import Path
 
 import click
 
-from gbuftools.cli import _render
+from gbuftools.cli import ExitCode, _render
 from gbuftools.cli._options import (
     camera_option,
     camera_values,
     capture_argument,
+    gate_values,
+    gt_dir_option,
     json_option,
+    junit_option,
     overwrite_option,
     profile_option,
     resolve_profile,
     rules_option,
 )
-from gbuftools.pipeline import evaluate_dir, write_report
+from gbuftools.cli._progress import frame_bar, frames_in
+from gbuftools.pipeline import evaluate_dir, rules_channels, write_report
 from gbuftools.rules import load_rules
 
 log = logging.getLogger("gbuftools")
@@ -29,22 +33,52 @@ log = logging.getLogger("gbuftools")
 @profile_option()
 @rules_option
 @camera_option
-@click.option("--gt-dir", type=click.Path(file_okay=False, path_type=Path),
-              help="Folder of label images <frame>.png holding class ids; overrides [ground_truth].")
+@gt_dir_option
 @json_option
 @click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path),
               help="Also write the JSON report to this file.")
+@click.option("--html", "html_path", type=click.Path(dir_okay=False, path_type=Path),
+              help="Also write a self-contained HTML report (tables, charts, worst frames) to this file.")
+@click.option("--worst", type=click.IntRange(min=0), default=6, show_default=True,
+              help="How many frames of lowest pixel accuracy the HTML report shows with their errors.")
+@click.option("--fail-under", "fail_under_", multiple=True, metavar="METRIC=VALUE",
+              help="Exit 1 when METRIC is below VALUE: mean_iou=0.8, pixel_accuracy=0.98, "
+                   "class:foliage.iou=0.9 (repeatable).")
+@junit_option
 @overwrite_option
-def command(capture: Path, profile: str, options: tuple[str, ...], rules_path: Path,
+@click.pass_context
+def command(ctx: click.Context, capture: Path, profile: str, options: tuple[str, ...], rules_path: Path,
             camera: tuple[str, ...], gt_dir: Path | None, as_json: bool, output: Path | None,
+            html_path: Path | None, worst: int, fail_under_: tuple[str, ...], junit: Path | None,
             overwrite: bool) -> None:
-    """Pixel accuracy, IoU, Dice, precision and recall per frame and in total."""
-    report = evaluate_dir(capture, profile=resolve_profile(profile, options), rules=load_rules(rules_path),
-                          gt_dir=gt_dir, camera=camera_values(camera),
-                          progress=lambda f: log.info("scored frame %s", f))
+    """Pixel accuracy, IoU, Dice, precision and recall per frame and in total.
+
+    With --fail-under, exit code 1 when a gate fails (after writing every output)."""
+    from gbuftools.export.html import refuse_existing, write_html_report
+    from gbuftools.gates import fail_under, write_junit
+
+    floors = gate_values(fail_under_, "--fail-under")
+    prof, rules, cam = resolve_profile(profile, options), load_rules(rules_path), camera_values(camera)
+    for path in (p for p in (html_path, junit) if p is not None):
+        refuse_existing(path, overwrite=overwrite)
+    with frame_bar("scored", frames_in(capture, prof, channels=rules_channels(rules, gt_dir=gt_dir))) as progress:
+        report = evaluate_dir(capture, profile=prof, rules=rules, gt_dir=gt_dir, camera=cam, progress=progress)
     if output is not None:
         write_report(report, output, overwrite=overwrite)
+    if html_path is not None:
+        write_html_report(report, html_path, capture=capture, profile=prof, rules=rules, gt_dir=gt_dir,
+                          camera=cam, worst=worst, overwrite=overwrite)
+        log.info("wrote the HTML report to %s", html_path)
+    results = fail_under(report, floors)
+    if junit is not None:
+        write_junit(junit, f"evaluate {capture}", results, overwrite=overwrite)
     if as_json:
-        _render.emit_json(report.to_dict())
+        doc = report.to_dict()
+        _render.emit_json({**doc, "gates": [g.to_dict() for g in results]} if floors else doc)
     else:
         _render.report(report)
+        if results:
+            click.echo("")
+            _render.gates(results)
+    if not all(g.passed for g in results):
+        ctx.exit(ExitCode.GATE_FAILED)

@@ -16,6 +16,7 @@ from gbuftools.cli._options import (
     resolve_profile,
     rules_option,
 )
+from gbuftools.cli._progress import frame_bar, frames_in
 from gbuftools.pipeline import segment_dir
 from gbuftools.rules import load_rules
 
@@ -33,7 +34,8 @@ log = logging.getLogger("gbuftools")
 def command(capture: Path, profile: str, options: tuple[str, ...], rules_path: Path,
             camera: tuple[str, ...], output: Path, overwrite: bool) -> None:
     """Label every frame by the rules' boxes."""
-    written = segment_dir(capture, output, profile=resolve_profile(profile, options),
-                          rules=load_rules(rules_path), camera=camera_values(camera),
-                          overwrite=overwrite, progress=lambda f: log.info("segmented frame %s", f))
+    prof, rules = resolve_profile(profile, options), load_rules(rules_path)
+    with frame_bar("segmented", frames_in(capture, prof, channels=rules.channels)) as progress:
+        written = segment_dir(capture, output, profile=prof, rules=rules, camera=camera_values(camera),
+                              overwrite=overwrite, progress=progress)
     log.info("wrote %d file(s) to %s", len(written), output)

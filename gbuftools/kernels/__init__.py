@@ -359,9 +359,9 @@ def flag_counts(codes: tuple[NDArray[Any], ...], flags: tuple[NDArray[np.uint8],
         raise TypeError(f"valid: expected bool, found {valid.dtype}")
     n_chunks = _thread_count(n_threads)
     parts = np.zeros((n_chunks, len(codes), 2), np.int64)
-    with _threads_ctx(n_chunks) as n:
+    with _threads_ctx(n_chunks):
         flag_counts_planes(tuple(_readonly(c.reshape(-1)) for c in codes), _readonly(table),
-                           _readonly(np.ascontiguousarray(valid).reshape(-1)), parts, n)
+                           _readonly(np.ascontiguousarray(valid).reshape(-1)), parts)
     return [(int(a), int(v)) for a, v in parts.sum(axis=0)]
 
 
@@ -421,9 +421,10 @@ def gather_codes(table: NDArray[Any], codes: NDArray[Any], *,
     flat = codes.reshape(-1)
     out = np.empty(flat.shape[0], table.dtype)
     kernel = gather_float if table.dtype == np.float32 else gather_uint
-    with _threads_ctx(_thread_count(n_threads)) as n:
-        bad = kernel(table, flat, out, n)
-    return out.reshape(codes.shape), bool(bad)
+    bad = np.zeros(_thread_count(n_threads), np.bool_)
+    with _threads_ctx(bad.shape[0]):
+        kernel(table, flat, out, bad)
+    return out.reshape(codes.shape), bool(bad.any())
 
 
 def octahedral_decode(p: NDArray[np.float32], *, n_threads: int | None = None) -> NDArray[np.float32]:
@@ -510,9 +511,10 @@ def unorm_codes(x: NDArray[np.float32], bits: int, *, n_threads: int | None = No
         raise ValueError(f"bits: the float32 code kernel handles 1-12 bits, found {bits}")
     flat = _flat_f32("x", x)
     out = np.empty(flat.shape[0], np.uint32)
-    with _threads_ctx(_thread_count(n_threads)) as n:
-        bad = kernel(flat, np.float32(2**bits - 1), out, n)
-    return out.reshape(x.shape), int(bad)
+    bad = np.zeros(_thread_count(n_threads), np.int64)
+    with _threads_ctx(bad.shape[0]):
+        kernel(flat, np.float32(2**bits - 1), out, bad)
+    return out.reshape(x.shape), int(bad.sum())
 
 
 def reversed_z_depth(d: NDArray[np.float32], near: float, *,
@@ -523,9 +525,10 @@ def reversed_z_depth(d: NDArray[np.float32], near: float, *,
 
     flat = _flat_f32("d", d)
     out = np.empty(flat.shape[0], np.float32)
-    with _threads_ctx(_thread_count(n_threads)) as n:
-        bad = reversed_z(flat, np.float32(near), out, n)
-    return out.reshape(d.shape), int(bad)
+    bad = np.zeros(_thread_count(n_threads), np.int64)
+    with _threads_ctx(bad.shape[0]):
+        reversed_z(flat, np.float32(near), out, bad)
+    return out.reshape(d.shape), int(bad.sum())
 
 
 def masked_stats(x: NDArray[np.float32], valid: NDArray[np.bool_], *,
@@ -538,6 +541,7 @@ def masked_stats(x: NDArray[np.float32], valid: NDArray[np.bool_], *,
     if not isinstance(valid, np.ndarray) or valid.dtype != np.bool_ or valid.shape != x.shape:
         raise TypeError(f"valid: expected bool of shape {x.shape}, found "
                         f"{getattr(valid, 'dtype', None)} {getattr(valid, 'shape', None)}")
-    with _threads_ctx(_thread_count(n_threads)) as n:
-        nan, lo, hi = kernel(flat, np.ascontiguousarray(valid).reshape(-1), n)
-    return int(nan), lo, hi
+    parts = np.empty((_thread_count(n_threads), 3), np.float64)
+    with _threads_ctx(parts.shape[0]):
+        kernel(flat, np.ascontiguousarray(valid).reshape(-1), parts)
+    return int(parts[:, 0].sum()), float(parts[:, 1].min()), float(parts[:, 2].max())

@@ -1,4 +1,12 @@
-"""numba kernels that decode stored codes through a value table in one parallel pass."""
+"""numba kernels over stored codes: decode through a value table, flag checks, validity tests.
+
+Every kernel splits the pixels into ``n_chunks`` contiguous spans, one per prange
+iteration, and indexes each span's own slices with the loop variable (numba then
+drops the negative-index wraparound, which otherwise blocks vectorisation).
+Per-chunk results go into arrays the caller allocates and reduces: an array made
+or reduced inside a parallel kernel becomes a parfor of its own, and under the
+OpenMP threading layer such a kernel cost ~24 ms per call here instead of ~1 ms.
+"""
 
 from __future__ import annotations
 
@@ -9,71 +17,87 @@ from numpy.typing import NDArray
 from gbuftools.kernels._config import PARALLEL_NJIT
 
 
-def _sig(table: types.Type, codes: types.Type) -> types.Signature:
-    return types.boolean(types.Array(table, 1, "C", readonly=True), types.Array(codes, 1, "C", readonly=True),
-                         types.Array(table, 1, "C"), types.int64)
+def _ro(dtype: types.Type) -> types.Array:
+    return types.Array(dtype, 1, "C", readonly=True)
 
 
-@njit([_sig(types.float32, types.uint16), _sig(types.float32, types.uint8)], **PARALLEL_NJIT)
+def _rw(dtype: types.Type) -> types.Array:
+    return types.Array(dtype, 1, "C")
+
+
+def _gather_sig(table: types.Type, codes: types.Type) -> types.Signature:
+    return types.void(_ro(table), _ro(codes), _rw(table), _rw(types.boolean))
+
+
+@njit([_gather_sig(types.float32, types.uint16), _gather_sig(types.float32, types.uint8)], **PARALLEL_NJIT)
 def gather_float(table: NDArray[np.float32], codes: NDArray[np.uint16], out: NDArray[np.float32],
-                 n_chunks: int) -> bool:
-    """out = table[codes]; True when any gathered value is NaN (a code the chain refuses)."""
+                 bad: NDArray[np.bool_]) -> None:
+    """out = table[codes]; ``bad[t]`` when chunk t gathered a NaN (a code the chain refuses)."""
     n = codes.shape[0]
+    n_chunks = bad.shape[0]
     step = (n + n_chunks - 1) // n_chunks
-    bad = np.zeros(n_chunks, np.bool_)
     for t in prange(n_chunks):
+        start = min(n, t * step)
+        stop = min(n, start + step)
+        cs = codes[start:stop]
+        os_ = out[start:stop]
         flag = False
-        for i in range(t * step, min(n, (t + 1) * step)):
-            v = table[codes[i]]
-            out[i] = v
+        for i in range(cs.shape[0]):
+            v = table[cs[i]]
+            os_[i] = v
             flag |= v != v
         bad[t] = flag
-    return bool(bad.any())
 
 
-@njit([_sig(types.uint32, types.uint16), _sig(types.uint32, types.uint8)], **PARALLEL_NJIT)
+@njit([_gather_sig(types.uint32, types.uint16), _gather_sig(types.uint32, types.uint8)], **PARALLEL_NJIT)
 def gather_uint(table: NDArray[np.uint32], codes: NDArray[np.uint16], out: NDArray[np.uint32],
-                n_chunks: int) -> bool:
-    """out = table[codes]; True when any gathered value is the refusal marker 0xFFFFFFFF."""
+                bad: NDArray[np.bool_]) -> None:
+    """out = table[codes]; ``bad[t]`` when chunk t gathered the refusal marker 0xFFFFFFFF."""
     n = codes.shape[0]
+    n_chunks = bad.shape[0]
     step = (n + n_chunks - 1) // n_chunks
-    bad = np.zeros(n_chunks, np.bool_)
     marker = np.uint32(0xFFFFFFFF)
     for t in prange(n_chunks):
+        start = min(n, t * step)
+        stop = min(n, start + step)
+        cs = codes[start:stop]
+        os_ = out[start:stop]
         flag = False
-        for i in range(t * step, min(n, (t + 1) * step)):
-            v = table[codes[i]]
-            out[i] = v
+        for i in range(cs.shape[0]):
+            v = table[cs[i]]
+            os_[i] = v
             flag |= v == marker
         bad[t] = flag
-    return bool(bad.any())
 
 
 @njit(**PARALLEL_NJIT)
 def flag_counts_planes(codes: tuple[NDArray[np.uint16], ...], flags: NDArray[np.uint8], valid: NDArray[np.bool_],
-                       parts: NDArray[np.int64], n_chunks: int) -> None:
-    """Per channel c, into ``parts[t, c]``: (pixels whose code has bit 0 of ``flags[c, code]``,
-    anywhere; valid pixels whose code has bit 1). One pass over every channel's codes;
-    compiled on first use per channel count and code type."""
+                       parts: NDArray[np.int64]) -> None:
+    """Per chunk t and channel c, into ``parts[t, c]``: (pixels whose code has bit 0 of
+    ``flags[c, code]``, anywhere; valid pixels whose code has bit 1). Compiled on first
+    use per channel count and code type."""
     n = valid.shape[0]
+    n_chunks = parts.shape[0]
     step = (n + n_chunks - 1) // n_chunks
     for t in prange(n_chunks):
+        start = min(n, t * step)
+        stop = min(n, start + step)
+        vs = valid[start:stop]
         for c in range(len(codes)):
-            row = codes[c]
+            row = codes[c][start:stop]
             table = flags[c]
             a = 0
             v = 0
-            for i in range(t * step, min(n, (t + 1) * step)):
+            for i in range(row.shape[0]):
                 f = table[row[i]]
                 a += f & 1
-                v += (f >> 1) & valid[i]
+                v += (f >> 1) & vs[i]
             parts[t, c, 0] = a
             parts[t, c, 1] = v
 
 
 def _keep_sig(codes: types.Type) -> types.Signature:
-    return types.void(types.Array(types.boolean, 1, "C"), types.Array(codes, 1, "C", readonly=True),
-                      types.Array(types.boolean, 1, "C", readonly=True), types.int64)
+    return types.void(_rw(types.boolean), _ro(codes), _ro(types.boolean), types.int64)
 
 
 @njit([_keep_sig(types.uint16), _keep_sig(types.uint8)], **PARALLEL_NJIT)
@@ -82,17 +106,24 @@ def and_keep(valid: NDArray[np.bool_], codes: NDArray[np.uint16], keep: NDArray[
     n = valid.shape[0]
     step = (n + n_chunks - 1) // n_chunks
     for t in prange(n_chunks):
-        for i in range(t * step, min(n, (t + 1) * step)):
-            valid[i] = valid[i] & keep[codes[i]]
+        start = min(n, t * step)
+        stop = min(n, start + step)
+        vs = valid[start:stop]
+        cs = codes[start:stop]
+        for i in range(cs.shape[0]):
+            vs[i] = vs[i] & keep[cs[i]]
 
 
-@njit([types.void(types.Array(types.int32, 1, "C", readonly=True), types.Array(c, 1, "C", readonly=True),
-                  types.Array(types.int32, 1, "C"), types.int64) for c in (types.uint16, types.uint8)],
+@njit([types.void(_ro(types.int32), _ro(c), _rw(types.int32), types.int64) for c in (types.uint16, types.uint8)],
       **PARALLEL_NJIT)
 def gather_int(table: NDArray[np.int32], codes: NDArray[np.uint16], out: NDArray[np.int32], n_chunks: int) -> None:
     """out = table[codes] for an int32 table (class indices of every code)."""
     n = codes.shape[0]
     step = (n + n_chunks - 1) // n_chunks
     for t in prange(n_chunks):
-        for i in range(t * step, min(n, (t + 1) * step)):
-            out[i] = table[codes[i]]
+        start = min(n, t * step)
+        stop = min(n, start + step)
+        cs = codes[start:stop]
+        os_ = out[start:stop]
+        for i in range(cs.shape[0]):
+            os_[i] = table[cs[i]]

@@ -16,81 +16,101 @@ from gbuftools.kernels._config import NJIT, PARALLEL_NJIT
 
 _F32_RO = types.Array(types.float32, 1, "C", readonly=True)
 _F32_RW = types.Array(types.float32, 1, "C")
+_I64_RW = types.Array(types.int64, 1, "C")
+
+# Chunk partials (counts, minima) are arrays the caller allocates and reduces: an array
+# created or reduced inside a parallel kernel becomes a parfor of its own, and under the
+# OpenMP threading layer such a kernel cost ~24 ms per call here instead of ~1 ms.
 
 
-@njit(types.int64(_F32_RO, types.float32, types.Array(types.uint32, 1, "C"), types.int64), **PARALLEL_NJIT)
-def unorm_codes(x: NDArray[np.float32], scale: np.float32, out: NDArray[np.uint32], n_chunks: int) -> int:
+@njit(types.void(_F32_RO, types.float32, types.Array(types.uint32, 1, "C"), _I64_RW), **PARALLEL_NJIT)
+def unorm_codes(x: NDArray[np.float32], scale: np.float32, out: NDArray[np.uint32], bad: NDArray[np.int64]) -> None:
     """UNORM codes floor(x * scale + 0.5) clipped to [0, scale], in float32 as ops._codes
-    computes them for up to 12 bits; returns how many values lie outside the accepted
+    computes them for up to 12 bits; ``bad[t]`` counts chunk t's values outside the accepted
     domain (non-finite, or beyond [0, 1] by more than 1e-3), whose codes are meaningless."""
     n = x.shape[0]
+    n_chunks = bad.shape[0]
     step = (n + n_chunks - 1) // n_chunks
-    bad = np.zeros(n_chunks, np.int64)
     half = np.float32(0.5)
     lo = np.float32(-1e-3)
     hi = np.float32(1.0 + 1e-3)
     zero = np.float32(0.0)
     for t in prange(n_chunks):
+        start = min(n, t * step)
+        stop = min(n, start + step)
+        xs = x[start:stop]
+        os_ = out[start:stop]
         count = 0
-        for i in range(t * step, min(n, (t + 1) * step)):
-            v = x[i]
+        for i in range(xs.shape[0]):
+            v = xs[i]
             # NaN fails both comparisons, so it counts as outside.
-            count += 0 if (v >= lo and v <= hi) else 1
+            count += np.int64(not (v >= lo and v <= hi))
             c = np.floor(v * scale + half)
             c = min(max(c, zero), scale)
-            out[i] = np.uint32(c) if c == c else np.uint32(0)
+            os_[i] = np.uint32(c) if c == c else np.uint32(0)
         bad[t] = count
-    return int(bad.sum())
 
 
-@njit(types.int64(_F32_RO, types.float32, _F32_RW, types.int64), **PARALLEL_NJIT)
-def reversed_z(d: NDArray[np.float32], near: np.float32, out: NDArray[np.float32], n_chunks: int) -> int:
-    """Planar depth near / d (inf where d == 0) in float32; returns the count of
+@njit(types.void(_F32_RO, types.float32, _F32_RW, _I64_RW), **PARALLEL_NJIT)
+def reversed_z(d: NDArray[np.float32], near: np.float32, out: NDArray[np.float32], bad: NDArray[np.int64]) -> None:
+    """Planar depth near / d (inf where d == 0) in float32; ``bad[t]`` counts chunk t's
     device depths that are not finite or negative."""
     n = d.shape[0]
+    n_chunks = bad.shape[0]
     step = (n + n_chunks - 1) // n_chunks
-    bad = np.zeros(n_chunks, np.int64)
     zero = np.float32(0.0)
     inf = np.float32(np.inf)
     for t in prange(n_chunks):
+        start = min(n, t * step)
+        stop = min(n, start + step)
+        ds = d[start:stop]
+        os_ = out[start:stop]
         count = 0
-        for i in range(t * step, min(n, (t + 1) * step)):
-            v = d[i]
-            count += 0 if (v >= zero and v < inf) else 1
-            out[i] = near / v if v > zero else inf
+        for i in range(ds.shape[0]):
+            v = ds[i]
+            count += np.int64(not (v >= zero and v < inf))
+            os_[i] = near / v if v > zero else inf
         bad[t] = count
-    return int(bad.sum())
 
 
 @njit(**NJIT)
-def _span_stats(x: NDArray[np.float32], valid: NDArray[np.bool_], start: int, stop: int,
-                out: NDArray[np.float64]) -> None:
+def _span_stats(x: NDArray[np.float32], valid: NDArray[np.bool_], out: NDArray[np.float64]) -> None:
     # A helper of its own: written inline in the prange body, numba's parfor pass takes
     # the running min/max for reductions of the outer loop and fails.
+    #
+    # Min and max run over int32 keys that order like the floats (sign-magnitude bits
+    # flipped for negatives): without fastmath LLVM will not vectorise a float min/max
+    # reduction, but it does an integer one. NaN and invalid pixels take the neutral key.
     count = 0
-    lo = np.float32(np.inf)
-    hi = np.float32(-np.inf)
-    for i in range(start, stop):
-        if valid[i]:
-            v = x[i]
-            if v != v:
-                count += 1
-            else:
-                lo = min(lo, v)
-                hi = max(hi, v)
+    lo = np.int32(0x7FFFFFFF)
+    hi = np.int32(-0x80000000)
+    bits = x.view(np.int32)
+    for i in range(x.shape[0]):
+        b = bits[i]
+        key = b ^ ((b >> 31) & np.int32(0x7FFFFFFF))
+        nan = x[i] != x[i]
+        take = valid[i] and not nan
+        count += np.int64(valid[i] and nan)
+        lo = min(lo, key if take else np.int32(0x7FFFFFFF))
+        hi = max(hi, key if take else np.int32(-0x80000000))
     out[0] = count
-    out[1] = lo
-    out[2] = hi
+    keys = np.array([lo, hi], np.int32)
+    keys ^= (keys >> 31) & np.int32(0x7FFFFFFF)
+    values = keys.view(np.float32)
+    # A neutral key that survived means no valid number: report +inf / -inf.
+    out[1] = values[0] if lo != np.int32(0x7FFFFFFF) else np.inf
+    out[2] = values[1] if hi != np.int32(-0x80000000) else -np.inf
 
 
-@njit(types.UniTuple(types.float64, 3)(_F32_RO, types.Array(types.boolean, 1, "C", readonly=True), types.int64),
+@njit(types.void(_F32_RO, types.Array(types.boolean, 1, "C", readonly=True), types.Array(types.float64, 2, "C")),
       **PARALLEL_NJIT)
-def masked_stats(x: NDArray[np.float32], valid: NDArray[np.bool_], n_chunks: int) -> tuple[float, float, float]:
-    """(NaN count, min, max) of ``x`` over the pixels where ``valid``; min and max skip
-    NaN and are +inf / -inf when no valid value is a number."""
+def masked_stats(x: NDArray[np.float32], valid: NDArray[np.bool_], parts: NDArray[np.float64]) -> None:
+    """Per chunk t, ``parts[t]`` = (NaN count, min, max) of ``x`` over the pixels where
+    ``valid``; min and max skip NaN and are +inf / -inf when no valid value is a number."""
     n = x.shape[0]
+    n_chunks = parts.shape[0]
     step = (n + n_chunks - 1) // n_chunks
-    parts = np.empty((n_chunks, 3), np.float64)
     for t in prange(n_chunks):
-        _span_stats(x, valid, min(n, t * step), min(n, (t + 1) * step), parts[t])
-    return parts[:, 0].sum(), parts[:, 1].min(), parts[:, 2].max()
+        start = min(n, t * step)
+        stop = min(n, start + step)
+        _span_stats(x[start:stop], valid[start:stop], parts[t])

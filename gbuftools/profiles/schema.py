@@ -27,6 +27,8 @@ CONFIDENCE = ("high", "medium", "low")
 RECOVERY = ("exact", "approximate")
 # Where an id channel's names come from: the file's Cryptomatte manifest.
 NAME_SOURCES = ("cryptomatte",)
+# How a capture's final image stores colour: display sRGB codes, or linear light (HDR when float).
+IMAGE_ENCODINGS = ("srgb", "linear")
 
 
 @dataclass(frozen=True, slots=True)
@@ -130,6 +132,15 @@ class Check:
 
 
 @dataclass(frozen=True, slots=True)
+class ImageSpec:
+    """The capture's final (shaded) image: file templates, the extensions tried, its encoding."""
+
+    files: tuple[str, ...]
+    extensions: tuple[str, ...]
+    encoding: str
+
+
+@dataclass(frozen=True, slots=True)
 class SourceRef:
     fact: str
     ref: str
@@ -172,6 +183,7 @@ class Profile:
     digest: str
     content: dict[str, Any] = field(repr=False)
     channel_variants: dict[str, tuple[ChannelSpec, ...]] = field(default_factory=dict, repr=False)
+    image: ImageSpec | None = None
 
     def variants(self) -> dict[str, tuple[ChannelSpec, ...]]:
         """Every source each stored channel may have, under any options."""
@@ -247,6 +259,34 @@ def _when(t: Table, key: str, options: dict[str, OptionSpec]) -> tuple[tuple[str
         out.append((name, value))
     sub.finish()
     return tuple(out)
+
+
+def _file_templates(t: Table, key: str) -> tuple[str, ...]:
+    files = t.str_list(key)
+    for i, f in enumerate(files):
+        rest = f.replace("{frame}", "")
+        if "{frame}" not in f or "{" in rest or "}" in rest:
+            raise t.fail(key, f"item {i}: a file template holds exactly the placeholder "
+                              f"{{frame}} and nothing else in braces, found {f!r}")
+    return files
+
+
+def _parse_image(top: Table, extensions: tuple[str, ...]) -> ImageSpec | None:
+    """``[image]``: where a frame's final image is (templates as for targets, tried in order)
+    and whether it holds display sRGB codes or linear light. It is never decoded, only
+    exported beside the labels."""
+    t = top.table("image", required=False)
+    if t is None:
+        return None
+    files = _file_templates(t, "files")
+    if not files:
+        raise t.fail("files", "an empty list names no file; give templates such as '{frame}/FinalImage'")
+    exts = t.str_list("extensions", extensions)
+    if not exts:
+        raise t.fail("extensions", "an empty list allows no file; leave the key out to use [capture].extensions")
+    spec = ImageSpec(files, tuple(e.lstrip(".").lower() for e in exts), t.choice("encoding", IMAGE_ENCODINGS))
+    t.finish()
+    return spec
 
 
 def _parse_from(t: Table, key: str, targets: dict[str, TargetSpec]) -> tuple[str, tuple[str, ...]]:
@@ -529,12 +569,7 @@ def parse_profile(data: dict[str, Any], source: str) -> Profile:
     assert tt is not None
     for name in tt.data:
         t = tt.sub(name)
-        files = t.str_list("files")
-        for i, f in enumerate(files):
-            rest = f.replace("{frame}", "")
-            if "{frame}" not in f or "{" in rest or "}" in rest:
-                raise t.fail("files", f"item {i}: a file template holds exactly the placeholder "
-                                      f"{{frame}} and nothing else in braces, found {f!r}")
+        files = _file_templates(t, "files")
         chans = t.str_list("channels")
         if len(set(chans)) != len(chans):
             raise t.fail("channels", f"names a channel twice: {list(chans)}")
@@ -675,6 +710,7 @@ def parse_profile(data: dict[str, Any], source: str) -> Profile:
         sources.append(SourceRef(s.get("fact", str), s.get("ref", str), s.choice("confidence", CONFIDENCE),
                                  linked))
         s.finish()
+    image = _parse_image(top, extensions)
     top.get("extends", str, None)
     top.finish()
 
@@ -687,6 +723,7 @@ def parse_profile(data: dict[str, Any], source: str) -> Profile:
         camera_required=camera_required, options=options, selected={},
         valid_finite=valid_finite, valid_nonzero=valid_nonzero, checks=tuple(checks),
         sources=tuple(sources), path=source, digest="", content=data, channel_variants=variants,
+        image=image,
     )
     return profile.with_options(None)
 

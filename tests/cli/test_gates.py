@@ -108,3 +108,25 @@ def test_bad_inputs_name_the_file_or_class(reports: tuple[Path, Path], tmp_path:
     assert code == 3 and "not a JSON report" in err
     with pytest.raises(GateError, match="cannot read"):
         load_report(tmp_path / "missing.json")
+
+
+def test_evaluate_gates_exit_codes_and_junit(tmp_path: Path) -> None:
+    rules = str(ROOT / "examples" / "rules" / "sample_scene.toml")
+    base = ["evaluate", str(GBUFFER), "-p", "unreal-gbuffer", "-r", rules]
+    code, out, _ = run(*base, "--fail-under", "mean_iou=0.9", "--fail-under", "class:foliage.iou=0.9")
+    assert code == 0 and out.count("PASS") == 2
+    junit = tmp_path / "evaluate.xml"
+    code, out, _ = run(*base, "--fail-under", "class:crate.iou=0.99", "--json", "--junit", str(junit))
+    assert code == 1
+    doc = json.loads(out)
+    assert doc["format"] == "gbuftools-report" and doc["gates"][0]["passed"] is False
+    assert doc["gates"][0]["value"] == doc["summary"]["classes"]["crate"]["iou"]
+    case = ET.parse(junit).getroot().find("testsuite/testcase")
+    assert case.get("name") == "class:crate.iou" and case.find("failure") is not None
+    # Gates are checked before any frame is read: a typo costs nothing and exits 2.
+    code, _, err = run(*base, "--fail-under", "mean_iou=1.5")
+    assert code == 2 and "[0, 1]" in err
+    code, _, err = run(*base, "--junit", str(junit))
+    assert code == 3 and "--overwrite" in err
+    code, out, _ = run(*base, "--json")
+    assert "gates" not in json.loads(out)

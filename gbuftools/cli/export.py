@@ -1,0 +1,66 @@
+"""``gbuf export``: write a capture's labels as training datasets (ids, voc, cityscapes, coco, yolo-seg …)."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import click
+
+from gbuftools.cli._options import (
+    camera_option,
+    camera_values,
+    capture_argument,
+    overwrite_option,
+    profile_option,
+    resolve_profile,
+    rules_option,
+)
+from gbuftools.export import FORMAT_NAMES, export_dir
+from gbuftools.export.run import INSTANCE_MODES
+from gbuftools.export.yolo import DEFAULT_TOLERANCE
+from gbuftools.rules import load_rules
+
+log = logging.getLogger("gbuftools")
+
+
+def _formats(ctx: click.Context, param: click.Parameter, value: str) -> tuple[str, ...]:
+    names = [n.strip() for n in value.split(",") if n.strip()]
+    unknown = [n for n in names if n not in FORMAT_NAMES]
+    if unknown or not names:
+        problem = f"unknown format {unknown[0]!r}" if unknown else "no format given"
+        raise click.BadParameter(f"{problem}; formats: {', '.join(FORMAT_NAMES)}")
+    return tuple(names)
+
+
+@click.command("export")
+@capture_argument
+@profile_option()
+@rules_option
+@camera_option
+@click.option("-f", "--format", "formats", required=True, callback=_formats, metavar="FORMAT[,FORMAT...]",
+              help=f"Formats to write: {', '.join(FORMAT_NAMES)}.")
+@click.option("-o", "--output", required=True, type=click.Path(file_okay=False, path_type=Path),
+              help="Export folder (images/, one folder or file per format, classes.json, export.json).")
+@overwrite_option
+@click.option("--resume", is_flag=True,
+              help="Keep frames an earlier export of the same settings finished; redo the rest.")
+@click.option("--instances", type=click.Choice(INSTANCE_MODES), default="auto", show_default=True,
+              help="Where instances come from: an id channel, or connected components.")
+@click.option("--stuff", default="", metavar="CLASS[,CLASS...]",
+              help="Classes exported as regions, without instances (default: every class is a thing).")
+@click.option("--polygon-tolerance", type=click.FloatRange(min=0), default=DEFAULT_TOLERANCE, show_default=True,
+              help="yolo-seg polygon simplification tolerance in pixels.")
+def command(capture: Path, profile: str, options: tuple[str, ...], rules_path: Path, camera: tuple[str, ...],
+            formats: tuple[str, ...], output: Path, overwrite: bool, resume: bool, instances: str, stuff: str,
+            polygon_tolerance: float) -> None:
+    """Label every frame and write it in training-dataset formats, each read back in the tests."""
+    if overwrite and resume:
+        raise click.UsageError("--overwrite and --resume exclude each other")
+    result = export_dir(capture, output, profile=resolve_profile(profile, options), rules=load_rules(rules_path),
+                        formats=formats, camera=camera_values(camera), overwrite=overwrite, resume=resume,
+                        instances=instances, stuff=[s.strip() for s in stuff.split(",") if s.strip()],
+                        tolerance=polygon_tolerance, progress=lambda f: log.info("exported frame %s", f))
+    log.info("exported %d frame(s) (%d kept), %d instance(s) from %s; %d file(s) in %s",
+             len(result.redone) + len(result.kept), len(result.kept), result.instances, result.instance_source,
+             len(result.files), output)
