@@ -170,7 +170,7 @@ def _code_inputs(frame: Frame, rules: RuleSet, refs: tuple[str, ...],
     """The stored codes of every channel the boxes read and their box tables, or None when
     the float path must be used: a ref that is not a coded scalar channel, more boxes than
     a table word holds, or overlap checking (which the table kernel does not do)."""
-    from gbuftools.kernels import LUT_SIZE, MAX_LUT_BOXES, build_luts
+    from gbuftools.kernels import LUT_SIZE, MAX_LUT_BOXES, build_luts, narrow_luts
 
     if rules.on_overlap == "error" or not refs or lo.shape[0] > MAX_LUT_BOXES:
         return None
@@ -193,7 +193,7 @@ def _code_inputs(frame: Frame, rules: RuleSet, refs: tuple[str, ...],
             values.append(v)
         if len(_LUT_CACHE) >= _LUT_CACHE_SIZE:
             _LUT_CACHE.pop(next(iter(_LUT_CACHE)))
-        hit = _LUT_CACHE[key] = (tables, build_luts(lo, hi, values))
+        hit = _LUT_CACHE[key] = (tables, narrow_luts(build_luts(lo, hi, values), lo.shape[0]))
     codes = tuple(c.codes for c in coded)
     if len({c.dtype for c in codes}) > 1:
         codes = tuple(c.astype(np.uint16) for c in codes)
@@ -254,5 +254,4 @@ def classify(frame: Frame, rules: RuleSet, *, truth: IndexArray | None = None,
     label_map = LabelMap(result.labels, rules.id, rules.digest)
     if result.confusion is None:
         return label_map, None
-    ignored = 0 if truth is None else int((truth < 0).sum())
-    return label_map, Confusion(result.confusion.astype(np.int64), names, ignored)
+    return label_map, Confusion(result.confusion.astype(np.int64), names, result.ignored or 0)

@@ -26,7 +26,9 @@ __all__ = [
     "flag_counts",
     "gather_codes",
     "gather_int",
+    "int_range",
     "masked_stats",
+    "narrow_luts",
     "octahedral_decode",
     "reversed_z_depth",
     "unorm_codes",
@@ -48,11 +50,15 @@ class ClassifyResult:
         ``overlap[a, b]`` counts valid pixels whose winning class index is
         ``a`` and that also fall in a box of class ``b != a``.  The diagonal
         and row 0 are always zero.  None unless ``overlaps=True``.
+    ignored : int or None
+        Pixels whose truth index is -1, which ``confusion`` leaves out. None when no
+        ``gt`` was given.
     """
 
     labels: NDArray[np.uint16]
     confusion: NDArray[np.int64] | None
     overlap: NDArray[np.int64] | None
+    ignored: int | None = None
 
 
 def _check_array(
@@ -198,7 +204,7 @@ def classify_confusion(
     n_threads = _thread_count(n_threads)
 
     n_pixels = height * width
-    labels, confusion, overlap = run_classify(
+    labels, confusion, overlap, ignored = run_classify(
         planes.reshape(n_channels, n_pixels),
         valid.reshape(n_pixels),
         lo,
@@ -210,7 +216,7 @@ def classify_confusion(
         bool(overlaps),
     )
     return ClassifyResult(
-        labels=labels.reshape(height, width), confusion=confusion, overlap=overlap
+        labels=labels.reshape(height, width), confusion=confusion, overlap=overlap, ignored=ignored
     )
 
 
@@ -241,7 +247,7 @@ def _check_gt(gt: Any, shape: tuple[int, int], n_classes: int) -> NDArray[np.int
     gt = _check_array("gt", gt, np.int32, 2, "(H, W)")
     _check_shape("gt", gt, shape, "(H, W) of the frame")
     if gt.size:
-        gmin, gmax = int(gt.min()), int(gt.max())
+        gmin, gmax = int_range(gt)
         if gmin < -1 or gmax > n_classes - 1:
             raise ValueError(
                 f"gt: expected truth class indices in -1..{n_classes - 1} (-1 = ignore, "
@@ -249,6 +255,21 @@ def _check_gt(gt: Any, shape: tuple[int, int], n_classes: int) -> NDArray[np.int
                 "class indices and mark ignored pixels with -1"
             )
     return gt
+
+
+def int_range(x: NDArray[np.int32], *, n_threads: int | None = None) -> tuple[int, int]:
+    """``(min, max)`` of a non-empty int32 array in one parallel pass."""
+    from gbuftools.kernels._scalar import int_range as kernel
+
+    flat = np.ascontiguousarray(x).reshape(-1)
+    if flat.dtype != np.int32 or flat.size == 0:
+        raise TypeError(f"x: expected a non-empty int32 array, found {flat.dtype} of size {flat.size}")
+    parts = np.empty((_thread_count(n_threads), 2), np.int64)
+    view = flat.view()
+    view.flags.writeable = False
+    with _threads_ctx(parts.shape[0]):
+        kernel(view, parts)
+    return int(parts[:, 0].min()), int(parts[:, 1].max())
 
 
 def _thread_count(n_threads: Any) -> int:
@@ -269,6 +290,16 @@ def _thread_count(n_threads: Any) -> int:
 
 LUT_SIZE = 65536
 MAX_LUT_BOXES = 64
+_LUT_WORDS = (np.dtype(np.uint8), np.dtype(np.uint16), np.dtype(np.uint32), np.dtype(np.uint64))
+
+
+def narrow_luts(luts: NDArray[np.uint64], n_boxes: int) -> NDArray[Any]:
+    """The tables of :func:`build_luts` in the narrowest word with a bit per box: a smaller
+    table keeps more of itself in cache, and the labels are the same."""
+    for word in _LUT_WORDS:
+        if n_boxes <= word.itemsize * 8:
+            return np.ascontiguousarray(luts.astype(word))
+    raise ValueError(f"n_boxes: lookup tables hold at most {MAX_LUT_BOXES} boxes, found {n_boxes}")
 
 
 def build_luts(lo: NDArray[np.float32], hi: NDArray[np.float32],
@@ -470,24 +501,28 @@ def classify_planes_lut(
         _check_array(f"codes[{i}]", c, c.dtype, 2, "(H, W)")
         _check_shape(f"codes[{i}]", c, shape, "(H, W) of codes[0]")
     height, width = shape
-    luts = _check_array("luts", luts, np.uint64, 2, f"(C, {LUT_SIZE})")
+    if not isinstance(luts, np.ndarray) or luts.dtype not in _LUT_WORDS:
+        raise TypeError(f"luts: expected uint8/16/32/64, found {getattr(luts, 'dtype', type(luts).__name__)}")
+    luts = _check_array("luts", luts, luts.dtype, 2, f"(C, {LUT_SIZE})")
     _check_shape("luts", luts, (len(codes), LUT_SIZE), f"one {LUT_SIZE}-entry table per channel")
     valid = _check_array("valid", valid, np.bool_, 2, "(H, W)")
     _check_shape("valid", valid, shape, "(H, W) of codes")
     box_class = _check_array("box_class", box_class, np.int32, 1, "(B,)")
-    if box_class.shape[0] > MAX_LUT_BOXES:
-        raise ValueError(f"box_class: at most {MAX_LUT_BOXES} boxes, found {box_class.shape[0]}")
+    if box_class.shape[0] > luts.dtype.itemsize * 8:
+        raise ValueError(f"box_class: {luts.dtype} tables hold at most {luts.dtype.itemsize * 8} boxes, "
+                         f"found {box_class.shape[0]}")
     n_classes = _check_classes(class_ids, box_class)
     gt = _check_gt(gt, shape, n_classes)
     n_pixels = height * width
     # Read-only views throughout: the kernel is compiled per argument type, and writable
     # and read-only arrays are different types to numba (a mixed tuple would not even be
     # homogeneous), so one type per channel count and code type keeps the cache small.
-    labels, confusion = run_lut_planes(tuple(_readonly(c.reshape(n_pixels)) for c in codes), _readonly(luts),
+    labels, confusion, ignored = run_lut_planes(tuple(_readonly(c.reshape(n_pixels)) for c in codes), _readonly(luts),
                                        _readonly(valid.reshape(n_pixels)), _readonly(box_class),
                                        _readonly(class_ids), None if gt is None else _readonly(gt.reshape(n_pixels)),
                                        _thread_count(n_threads))
-    return ClassifyResult(labels=labels.reshape(height, width), confusion=confusion, overlap=None)
+    return ClassifyResult(labels=labels.reshape(height, width), confusion=confusion, overlap=None,
+                          ignored=ignored)
 
 
 def _readonly(a: NDArray[Any]) -> NDArray[Any]:

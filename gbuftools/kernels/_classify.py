@@ -229,6 +229,7 @@ for _i in range(64):
 def lut_planes_kernel(
     codes: tuple[NDArray[np.uint16], ...],
     luts: NDArray[np.uint64],
+    full: np.uint64,
     valid: NDArray[np.bool_],
     box_class: NDArray[np.int32],
     class_ids: NDArray[np.uint16],
@@ -243,8 +244,10 @@ def lut_planes_kernel(
     with the number of boxes (up to 64).
 
     ``codes`` is a tuple of per-channel code arrays (all uint8 or all uint16), as a
-    reader returns them, so no (C, N) copy is made; ``luts`` is (C, L) uint64. Compiled
-    on first use for each channel count and code type, then cached like the others."""
+    reader returns them, so no (C, N) copy is made; ``luts`` is (C, L) of the narrowest
+    unsigned type that holds a bit per box (uint8 for up to 8 boxes: eight times less
+    table to keep in cache), ``full`` its all-ones word. Compiled on first use for each
+    channel count, code type and word type, then cached like the others."""
     n = labels.shape[0]
     n_classes = class_ids.shape[0]
     ignored_cell = n_classes * n_classes
@@ -254,15 +257,16 @@ def lut_planes_kernel(
         start = min(t * step, n)
         stop = min(start + step, n)
         hist = conf_parts[t]
-        mask = np.empty(_BLOCK, np.uint64)
+        mask = np.empty(_BLOCK, luts.dtype)
         pred = np.empty(_BLOCK, np.int32)
         slot = np.empty(_BLOCK, np.int64)
+        empty = full ^ full
         for s in range(start, stop, _BLOCK):
             e = min(s + _BLOCK, stop)
             m = e - s
             valid_blk = valid[s:e]
             for j in range(m):
-                mask[j] = np.uint64(0xFFFFFFFFFFFFFFFF) if valid_blk[j] else np.uint64(0)
+                mask[j] = full if valid_blk[j] else empty
             # A homogeneous tuple is indexed at run time, so one loop serves any count.
             for c in range(len(codes)):
                 row = codes[c][s:e]
@@ -270,7 +274,7 @@ def lut_planes_kernel(
                 for j in range(m):
                     mask[j] &= table[row[j]]
             for j in range(m):
-                w = mask[j]
+                w = np.uint64(mask[j])
                 low = w & (~w + np.uint64(1))
                 b = debruijn_index[(low * _DEBRUIJN) >> np.uint64(58)]
                 pred[j] = box_class[b] if w != 0 else 0
@@ -286,8 +290,8 @@ def run_lut_planes(
     class_ids: NDArray[np.uint16],
     gt: NDArray[np.int32] | None,
     n_chunks: int,
-) -> tuple[NDArray[np.uint16], NDArray[np.int64] | None]:
-    """Run :func:`lut_planes_kernel`; return flat labels and the summed matrix."""
+) -> tuple[NDArray[np.uint16], NDArray[np.int64] | None, int | None]:
+    """Run :func:`lut_planes_kernel`; return flat labels, the summed matrix and the ignored count."""
     n_classes = class_ids.shape[0]
     score = gt is not None
     labels = np.empty(valid.shape[0], np.uint16)
@@ -295,9 +299,12 @@ def run_lut_planes(
     if gt is None:
         gt = np.empty(0, np.int32)
         gt.flags.writeable = False  # the type of a real truth array, so no second compilation
+    full = luts.dtype.type(np.iinfo(luts.dtype).max)
     with threads(n_chunks):
-        lut_planes_kernel(codes, luts, valid, box_class, class_ids, gt, labels, conf_parts, n_chunks, score)
-    return labels, _sum_confusion(conf_parts, n_classes) if score else None
+        lut_planes_kernel(codes, luts, full, valid, box_class, class_ids, gt, labels, conf_parts, n_chunks, score)
+    if not score:
+        return labels, None, None
+    return labels, _sum_confusion(conf_parts, n_classes), _ignored(conf_parts, n_classes)
 
 
 def default_thread_count() -> int:
@@ -315,8 +322,9 @@ def run_classify(
     gt: NDArray[np.int32] | None,
     n_chunks: int,
     overlaps: bool,
-) -> tuple[NDArray[np.uint16], NDArray[np.int64] | None, NDArray[np.int64] | None]:
-    """Run :func:`classify_kernel` on ``n_chunks`` chunks; return flat labels and summed matrices."""
+) -> tuple[NDArray[np.uint16], NDArray[np.int64] | None, NDArray[np.int64] | None, int | None]:
+    """Run :func:`classify_kernel` on ``n_chunks`` chunks; return flat labels, summed matrices
+    (confusion, overlap) and the ignored count."""
     n_classes = class_ids.shape[0]
     score = gt is not None
     labels = np.empty(valid.shape[0], np.uint16)
@@ -328,7 +336,9 @@ def run_classify(
                         gt if score else np.empty(0, np.int32), labels, conf_parts, overlap_parts,
                         n_chunks, score, overlaps)
     overlap = overlap_parts.sum(axis=0) if overlaps else None
-    return labels, _sum_confusion(conf_parts, n_classes) if score else None, overlap
+    if not score:
+        return labels, None, overlap, None
+    return labels, _sum_confusion(conf_parts, n_classes), overlap, _ignored(conf_parts, n_classes)
 
 
 def _confusion_parts(n_classes: int, n_chunks: int, score: bool) -> NDArray[np.int64]:
@@ -340,6 +350,12 @@ def _confusion_parts(n_classes: int, n_chunks: int, score: bool) -> NDArray[np.i
     used = (n_classes * n_classes + 1) * N_SUB
     row = (-(-used // 8) + 8) * 8 if score else 0
     return np.zeros((n_chunks, row), np.int64)
+
+
+def _ignored(conf_parts: NDArray[np.int64], n_classes: int) -> int:
+    """Pixels counted into the ignored cell (truth -1), which the matrix leaves out."""
+    cell = n_classes * n_classes
+    return int(conf_parts[:, cell * N_SUB:(cell + 1) * N_SUB].sum())
 
 
 def _sum_confusion(conf_parts: NDArray[np.int64], n_classes: int) -> NDArray[np.int64]:

@@ -114,3 +114,23 @@ def masked_stats(x: NDArray[np.float32], valid: NDArray[np.bool_], parts: NDArra
         start = min(n, t * step)
         stop = min(n, start + step)
         _span_stats(x[start:stop], valid[start:stop], parts[t])
+
+
+@njit(types.void(types.Array(types.int32, 1, "C", readonly=True), types.Array(types.int64, 2, "C")),
+      **PARALLEL_NJIT)
+def int_range(x: NDArray[np.int32], parts: NDArray[np.int64]) -> None:
+    """Per chunk t, ``parts[t]`` = (min, max) of ``x`` (an empty chunk leaves the neutral pair)."""
+    n = x.shape[0]
+    n_chunks = parts.shape[0]
+    step = (n + n_chunks - 1) // n_chunks
+    for t in prange(n_chunks):
+        start = min(n, t * step)
+        stop = min(n, start + step)
+        xs = x[start:stop]
+        lo = np.int32(0x7FFFFFFF)
+        hi = np.int32(-0x80000000)
+        for i in range(xs.shape[0]):
+            lo = min(lo, xs[i])
+            hi = max(hi, xs[i])
+        parts[t, 0] = lo
+        parts[t, 1] = hi

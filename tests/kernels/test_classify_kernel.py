@@ -55,10 +55,11 @@ def assert_matches_oracle(case, overlaps=True, n_threads=None):
     assert got.labels.shape == case["valid"].shape
     np.testing.assert_array_equal(got.labels, labels)
     if confusion is None:
-        assert got.confusion is None
+        assert got.confusion is None and got.ignored is None
     else:
         assert got.confusion.dtype == np.int64
         np.testing.assert_array_equal(got.confusion, confusion)
+        assert got.ignored == int((np.asarray(case["gt"]) < 0).sum())
     if overlap is None:
         assert got.overlap is None
     else:

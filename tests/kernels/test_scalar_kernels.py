@@ -110,6 +110,7 @@ def test_lut_over_separate_planes_matches_the_oracle(data: st.DataObject, n_chan
                                                          class_ids, gt, valid)
     assert np.array_equal(got.labels, labels)
     assert np.array_equal(got.confusion, confusion)
+    assert got.ignored == int((gt < 0).sum())
 
 
 def test_planes_of_mixed_code_types_are_refused() -> None:
@@ -118,3 +119,29 @@ def test_planes_of_mixed_code_types_are_refused() -> None:
     with pytest.raises(TypeError, match="all uint8 or all uint16"):
         kernels.classify_planes_lut((a, b), np.zeros((2, 65536), np.uint64), np.ones((2, 2), bool),
                                     np.zeros(0, np.int32), np.zeros(1, np.uint16), None)
+
+
+@settings(max_examples=60, deadline=None)
+@given(x=arrays(np.int32, st.integers(1, 300)), threads=st.integers(1, 3))
+def test_int_range_matches_numpy(x: np.ndarray, threads: int) -> None:
+    assert kernels.int_range(x, n_threads=threads) == (int(x.min()), int(x.max()))
+
+
+@pytest.mark.parametrize("n_boxes", [1, 8, 9, 16, 17, 33, 64])
+def test_narrow_tables_give_the_same_labels(n_boxes: int) -> None:
+    rng = np.random.default_rng(n_boxes)
+    codes = tuple(rng.integers(0, 65536, (23, 31)).astype(np.uint16) for _ in range(2))
+    values = [rng.random(65536).astype(np.float32) for _ in range(2)]
+    lo = rng.random((n_boxes, 2)).astype(np.float32) * 0.5
+    hi = lo + 0.5
+    luts = kernels.build_luts(lo, hi, values)
+    narrow = kernels.narrow_luts(luts, n_boxes)
+    assert narrow.dtype.itemsize * 8 >= n_boxes and (n_boxes > 8 or narrow.dtype == np.uint8)
+    box_class = rng.integers(1, 4, n_boxes).astype(np.int32)
+    args = (np.ones((23, 31), bool), box_class, np.arange(4, dtype=np.uint16), np.zeros((23, 31), np.int32))
+    wide = kernels.classify_planes_lut(codes, luts, *args)
+    small = kernels.classify_planes_lut(codes, narrow, *args)
+    assert np.array_equal(wide.labels, small.labels) and np.array_equal(wide.confusion, small.confusion)
+    with pytest.raises(ValueError, match="hold at most"):
+        kernels.classify_planes_lut(codes, narrow, args[0], np.ones(narrow.dtype.itemsize * 8 + 1, np.int32),
+                                    *args[2:])
