@@ -59,11 +59,39 @@ def _lookup(values: AnyArray, keys: AnyArray, mapped: AnyArray, default: int) ->
     return np.where(hit, mapped[pos], default).astype(np.int32)
 
 
-def truth_from_channel(frame: Frame, rules: RuleSet) -> IndexArray:
-    """Truth class indices from the rules' ``[ground_truth]`` channel (-1 = ignored)."""
+@dataclass(frozen=True, slots=True)
+class CodedTruth:
+    """Truth as an id channel's stored codes and the class index of every code (-1 = ignored):
+    ``table[codes]`` is what :func:`truth_from_channel` returns, without making it."""
+
+    codes: AnyArray
+    table: IndexArray
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return tuple(self.codes.shape)
+
+    def indices(self) -> IndexArray:
+        from gbuftools.kernels import gather_int
+
+        return gather_int(self.table, self.codes)
+
+
+def coded_truth(frame: Frame, rules: RuleSet) -> CodedTruth | None:
+    """The truth of :func:`truth_from_channel` as codes and a per-code table, when the
+    rules' truth channel is held as codes (an 8/16-bit stencil); None otherwise."""
     gt = rules.ground_truth
-    if gt is None:
-        raise RulesError(f"{rules.path}: no [ground_truth] table; add one or pass label images (--gt-dir)")
+    if gt is None or gt.channel not in frame.coded:
+        return None
+    keys, mapped = _truth_pairs(frame, rules)
+    coded = frame.coded[gt.channel]
+    return CodedTruth(coded.codes, _lookup(coded.table, keys, mapped, 0))
+
+
+def _truth_pairs(frame: Frame, rules: RuleSet) -> tuple[AnyArray, IndexArray]:
+    """Sorted truth values and the class index each maps to."""
+    gt = rules.ground_truth
+    assert gt is not None
     frame.require(gt.channel)
     index = {c.name: i + 1 for i, c in enumerate(rules.classes)}
     if gt.names:
@@ -71,14 +99,19 @@ def truth_from_channel(frame: Frame, rules: RuleSet) -> IndexArray:
     else:
         pairs = sorted([(v, index[name]) for name, vals in gt.values for v in vals] +
                        [(v, -1) for v in gt.ignore])
-    keys = np.array([p[0] for p in pairs], dtype=np.int64)
-    mapped = np.array([p[1] for p in pairs], dtype=np.int32)
-    coded = frame.coded.get(gt.channel)
-    if coded is not None:
-        from gbuftools.kernels import gather_int
+    return np.array([p[0] for p in pairs], dtype=np.int64), np.array([p[1] for p in pairs], dtype=np.int32)
 
+
+def truth_from_channel(frame: Frame, rules: RuleSet) -> IndexArray:
+    """Truth class indices from the rules' ``[ground_truth]`` channel (-1 = ignored)."""
+    gt = rules.ground_truth
+    if gt is None:
+        raise RulesError(f"{rules.path}: no [ground_truth] table; add one or pass label images (--gt-dir)")
+    coded = coded_truth(frame, rules)
+    if coded is not None:
         # The class of every code, then one gather: the id array itself is never made.
-        return gather_int(_lookup(coded.table, keys, mapped, 0), coded.codes)
+        return coded.indices()
+    keys, mapped = _truth_pairs(frame, rules)
     return _lookup(frame.channels[gt.channel], keys, mapped, 0)
 
 
@@ -200,7 +233,7 @@ def _code_inputs(frame: Frame, rules: RuleSet, refs: tuple[str, ...],
     return codes, hit[1]
 
 
-def classify(frame: Frame, rules: RuleSet, *, truth: IndexArray | None = None,
+def classify(frame: Frame, rules: RuleSet, *, truth: IndexArray | CodedTruth | None = None,
              n_threads: int | None = None) -> tuple[LabelMap, Confusion | None]:
     """Label a frame's pixels, and score them when ``truth`` is given.
 
@@ -213,7 +246,8 @@ def classify(frame: Frame, rules: RuleSet, *, truth: IndexArray | None = None,
         ``on_overlap = "error"``.
     truth
         Truth class indices (H, W), -1 = ignored, from :func:`truth_from_channel`
-        or :func:`truth_from_labels`.
+        or :func:`truth_from_labels`; or :func:`coded_truth`'s codes and table, which
+        the table kernel looks up itself.
 
     Returns
     -------
@@ -233,15 +267,24 @@ def classify(frame: Frame, rules: RuleSet, *, truth: IndexArray | None = None,
         if truth.shape != frame.size:
             raise CaptureError(f"frame {frame.id}: ground truth is {truth.shape[0]}x{truth.shape[1]} "
                                f"but the frame is {frame.size[0]}x{frame.size[1]} (height x width)")
-        truth = np.ascontiguousarray(ignore_in_eval(truth, rules), dtype=np.int32)
+        if isinstance(truth, CodedTruth):
+            # ignore_in_eval is applied once per code, not per pixel.
+            truth = CodedTruth(truth.codes, np.ascontiguousarray(ignore_in_eval(truth.table, rules), np.int32))
+        else:
+            truth = np.ascontiguousarray(ignore_in_eval(truth, rules), dtype=np.int32)
     from_codes = _code_inputs(frame, rules, compiled.refs, compiled.lo, compiled.hi)
     if from_codes is not None:
         # Straight from the stored codes through per-code box tables: the same labels as
         # comparing decoded floats (the tables hold those floats), at a cost that does
         # not grow with the box count.
+        coded_gt = isinstance(truth, CodedTruth)
         result = classify_planes_lut(from_codes[0], from_codes[1], frame.valid, compiled.box_class,
-                                     compiled.class_ids, truth, n_threads=n_threads)
+                                     compiled.class_ids, None if coded_gt else truth,
+                                     gt_codes=truth.codes if coded_gt else None,
+                                     gt_table=truth.table if coded_gt else None, n_threads=n_threads)
     else:
+        if isinstance(truth, CodedTruth):
+            truth = truth.indices()
         result = classify_confusion(_planes(frame, compiled.refs), frame.valid, compiled.lo, compiled.hi,
                                     compiled.box_class, compiled.class_ids, truth,
                                     overlaps=rules.on_overlap == "error", n_threads=n_threads)

@@ -89,12 +89,25 @@ def _table_key(spec: ChannelSpec, raw: RawTarget, camera: Mapping[str, float]) -
     if len(spec.components) != 1:
         return None
     stored = raw.stored.get(spec.components[0])
-    if stored is None or stored.dtype not in _TABLE_TYPES:
-        return None
-    if any(OPS[c.op].in_components not in (None, 1) for c in spec.ops):
+    if stored is None or any(OPS[c.op].in_components not in (None, 1) for c in spec.ops):
         return None
     params = tuple((c.op, tuple(sorted(c.resolve(dict(camera)).items()))) for c in spec.ops)
-    return (stored.dtype.str, params, CHANNELS[spec.name].dtype.str)
+    if stored.dtype in _TABLE_TYPES:
+        return (stored.dtype.str, params, CHANNELS[spec.name].dtype.str)
+    bits = _unorm_bits(params)
+    if stored.dtype == np.float32 and bits is not None:
+        # A UNORM texel saved as float: its first op reduces it to one of 2^bits codes,
+        # so the chain has a table over those codes.
+        return (f"unorm{bits}", params, CHANNELS[spec.name].dtype.str)
+    return None
+
+
+def _unorm_bits(params: tuple[Any, ...]) -> int | None:
+    """The bit depth when a chain starts by snapping to UNORM codes the kernel computes."""
+    if not params or params[0][0] not in ("quantize", "unorm_to_uint"):
+        return None
+    bits = dict(params[0][1])["bits"]
+    return bits if bits <= 12 else None
 
 
 @functools.lru_cache(maxsize=256)
@@ -107,10 +120,16 @@ def _code_table(key: tuple[Any, ...]) -> AnyArray:
     that marker and values too large for the canonical type stay visible.
     """
     dtype_str, params, out_str = key
-    dtype = np.dtype(dtype_str)
-    n = _TABLE_TYPES[dtype]
-    codes = np.arange(n, dtype=np.uint32).astype(np.uint16 if n == 65536 else np.uint8)
-    values = normalise_stored(codes.view(np.float16) if dtype == np.float16 else codes.astype(dtype))
+    if dtype_str.startswith("unorm"):
+        # k / (2^n - 1) stands for every float whose code is k: the first op's output
+        # depends on the code alone.
+        n = 2 ** int(dtype_str[5:])
+        values = (np.arange(n, dtype=np.float64) / (n - 1)).astype(np.float32)
+    else:
+        dtype = np.dtype(dtype_str)
+        n = _TABLE_TYPES[dtype]
+        codes = np.arange(n, dtype=np.uint32).astype(np.uint16 if n == 65536 else np.uint8)
+        values = normalise_stored(codes.view(np.float16) if dtype == np.float16 else codes.astype(dtype))
     canonical = np.dtype(out_str)
     out_dtype = np.dtype(np.uint32) if canonical.kind == "u" else canonical
     table = np.full(n, _BAD_UINT if out_dtype.kind == "u" else np.nan, out_dtype)
@@ -133,6 +152,12 @@ def _code_table(key: tuple[Any, ...]) -> AnyArray:
         ok[ok] = fits
         v = v[fits]
     table[ok] = v.astype(out_dtype, copy=False)
+    if n not in (256, 65536):
+        # Codes of fewer bits than their type (10 bits in uint16) index a table padded
+        # with refusals; such codes never occur.
+        pad = np.full(256 if n < 256 else 65536, _BAD_UINT if out_dtype.kind == "u" else np.nan, out_dtype)
+        pad[:n] = table
+        table = pad
     table.flags.writeable = False
     return table
 
@@ -156,6 +181,11 @@ def _code_flags(key: tuple[Any, ...], name: str) -> AnyArray:
     return flags
 
 
+@functools.lru_cache(maxsize=256)
+def _any_flag(key: tuple[Any, ...], name: str) -> bool:
+    return bool(_code_flags(key, name).any())
+
+
 def _gather(table: AnyArray, codes: AnyArray) -> AnyArray:
     from gbuftools.kernels import gather_codes
 
@@ -170,7 +200,15 @@ def _decode_by_table(spec: ChannelSpec, raw: RawTarget, camera: Mapping[str, flo
     if key is None:
         return None
     stored = raw.stored[spec.components[0]]
-    codes = np.ascontiguousarray(stored.view(np.uint16) if stored.dtype == np.float16 else stored)
+    if key[0].startswith("unorm"):
+        from gbuftools.kernels import unorm_codes
+
+        bits = int(key[0][5:])
+        codes, outside = unorm_codes(stored, bits, dtype=np.uint8 if bits <= 8 else np.uint16)
+        if outside:
+            return None  # values the first op refuses: the array path names them
+    else:
+        codes = np.ascontiguousarray(stored.view(np.uint16) if stored.dtype == np.float16 else stored)
     try:
         table = _code_table(key)
     except OpInputError:
@@ -380,13 +418,17 @@ def decode(profile: Profile, targets: Mapping[str, RawTarget], *, camera: Mappin
                                  coded.pop(name))
     size = next(iter(targets.values())).size
     valid = _valid_mask(profile, out, coded, size)
-    kept = list(coded)
-    flags = []
-    for name in kept:
+    kept, flags = [], []
+    for name in coded:
         spec = profile.channels[name]
         key = _table_key(spec, targets[spec.target], camera)
         assert key is not None
-        flags.append(_code_flags(key, name))
+        f = _code_flags(key, name)
+        # A table without a flagged code (8-bit ids, UNORM codes the kernel already
+        # checked) needs no pass over the frame.
+        if _any_flag(key, name):
+            kept.append(name)
+            flags.append(f)
     counts = flag_counts(tuple(coded[n].codes for n in kept), tuple(flags), valid)
     for name, (n_refused, n_breaking) in zip(kept, counts, strict=True):
         if n_refused or n_breaking:

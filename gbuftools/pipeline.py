@@ -15,9 +15,18 @@ from typing import Any
 
 import numpy as np
 
+from gbuftools._malloc import keep_freed_memory
 from gbuftools._typing import AnyArray, IndexArray
 from gbuftools.channels import CHANNELS
-from gbuftools.classify import LabelMap, class_names, classify, truth_from_channel, truth_from_labels
+from gbuftools.classify import (
+    CodedTruth,
+    LabelMap,
+    class_names,
+    classify,
+    coded_truth,
+    truth_from_channel,
+    truth_from_labels,
+)
 from gbuftools.decode import channels_to_decode, decode, read_frame_targets, run_checks
 from gbuftools.errors import (
     CaptureError,
@@ -119,6 +128,7 @@ def open_capture(path: str | Path, profile: Profile | str, *, channels: Iterable
     >>> cap = open_capture("sample_dumps/unreal-gbuffer", "unreal-gbuffer")  # doctest: +SKIP
     >>> frame = next(iter(cap))  # doctest: +SKIP
     """
+    keep_freed_memory()
     prof = _profile(profile, options)
     names = tuple(channels_to_decode(prof, channels))
     frames = _frames(prof, path, prof.targets_for(set(names)))
@@ -176,7 +186,7 @@ def score_frame(capture: Capture, frame: FrameFiles, rules: RuleSet, *,
     timing: dict[str, float] = {}
     decoded = capture.read(frame, timing)
     t0 = time.perf_counter()
-    truth: IndexArray
+    truth: IndexArray | CodedTruth
     if gt_dir is not None:
         label_path = label_file(gt_dir, frame.frame_id)
         labels = read_label_image(label_path)
@@ -187,7 +197,7 @@ def score_frame(capture: Capture, frame: FrameFiles, rules: RuleSet, *,
         t0 = time.perf_counter()
         truth = truth_from_labels(labels, rules, source=str(label_path))
     else:
-        truth = truth_from_channel(decoded, rules)
+        truth = coded_truth(decoded, rules) or truth_from_channel(decoded, rules)
     label_map, conf = classify(decoded, rules, truth=truth)
     timing["classify_score"] = time.perf_counter() - t0
     assert conf is not None

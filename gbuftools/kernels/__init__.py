@@ -272,6 +272,21 @@ def int_range(x: NDArray[np.int32], *, n_threads: int | None = None) -> tuple[in
     return int(parts[:, 0].min()), int(parts[:, 1].max())
 
 
+def _check_coded_gt(gt: Any, codes: Any, table: Any, shape: tuple[int, int],
+                    n_classes: int) -> tuple[NDArray[Any], NDArray[np.int32]]:
+    if gt is not None or codes is None or table is None:
+        raise TypeError("gt_codes, gt_table: give both, and no gt")
+    codes = _codes_arg(codes)
+    _check_shape("gt_codes", codes, shape, "(H, W) of the frame")
+    table = _check_array("gt_table", table, np.int32, 1, "(codes,)")
+    if table.shape[0] < np.iinfo(codes.dtype).max + 1:
+        raise ValueError(f"gt_table: needs an entry for every {codes.dtype} code, found {table.shape[0]}")
+    lo, hi = int(table.min()), int(table.max())
+    if lo < -1 or hi > n_classes - 1:
+        raise ValueError(f"gt_table: expected class indices in -1..{n_classes - 1}, found {lo}..{hi}")
+    return codes, table
+
+
 def _thread_count(n_threads: Any) -> int:
     if n_threads is None:
         return default_thread_count()
@@ -375,25 +390,30 @@ def flag_counts(codes: tuple[NDArray[Any], ...], flags: tuple[NDArray[np.uint8],
     if not codes:
         return []
     codes = tuple(_codes_arg(c) for c in codes)
-    table = np.zeros((len(flags), LUT_SIZE), np.uint8)
     for c, (f, cd) in enumerate(zip(flags, codes, strict=True)):
-        n_codes = np.iinfo(cd.dtype).max + 1
-        if f.dtype != np.uint8 or f.ndim != 1 or f.shape[0] < n_codes:
+        if f.dtype != np.uint8 or f.ndim != 1 or f.shape[0] < np.iinfo(cd.dtype).max + 1:
             raise TypeError(f"flags[{c}]: expected uint8 with an entry per {cd.dtype} code, found "
                             f"{f.dtype} {f.shape}")
         if cd.shape != valid.shape:
             raise TypeError(f"codes[{c}]: expected shape {valid.shape}, found {cd.shape}")
-        table[c, :n_codes] = f[:n_codes]
-    if len({c.dtype for c in codes}) > 1:
-        codes = tuple(c.astype(np.uint16) for c in codes)
     if valid.dtype != np.bool_:
         raise TypeError(f"valid: expected bool, found {valid.dtype}")
     n_chunks = _thread_count(n_threads)
-    parts = np.zeros((n_chunks, len(codes), 2), np.int64)
-    with _threads_ctx(n_chunks):
-        flag_counts_planes(tuple(_readonly(c.reshape(-1)) for c in codes), _readonly(table),
-                           _readonly(np.ascontiguousarray(valid).reshape(-1)), parts)
-    return [(int(a), int(v)) for a, v in parts.sum(axis=0)]
+    flat_valid = _readonly(np.ascontiguousarray(valid).reshape(-1))
+    out: list[tuple[int, int]] = [(0, 0)] * len(codes)
+    # One pass per code type (8-bit stencil, half material codes) rather than widening
+    # the narrow codes into a copy.
+    for dtype in dict.fromkeys(c.dtype for c in codes):
+        group = [i for i, c in enumerate(codes) if c.dtype == dtype]
+        n_codes = np.iinfo(dtype).max + 1
+        table = np.ascontiguousarray(np.stack([flags[i][:n_codes] for i in group]))
+        parts = np.zeros((n_chunks, len(group), 2), np.int64)
+        with _threads_ctx(n_chunks):
+            flag_counts_planes(tuple(_readonly(codes[i].reshape(-1)) for i in group), _readonly(table),
+                               flat_valid, parts)
+        for i, (a, v) in zip(group, parts.sum(axis=0), strict=True):
+            out[i] = (int(a), int(v))
+    return out
 
 
 def and_keep(valid: NDArray[np.bool_], codes: NDArray[Any], keep: NDArray[np.bool_], *,
@@ -484,12 +504,17 @@ def classify_planes_lut(
     class_ids: NDArray[np.uint16],
     gt: NDArray[np.int32] | None,
     *,
+    gt_codes: NDArray[Any] | None = None,
+    gt_table: NDArray[np.int32] | None = None,
     n_threads: int | None = None,
 ) -> ClassifyResult:
     """:func:`classify_confusion_lut` over one code array per channel instead of a stacked one.
 
     ``codes`` is a tuple of C-contiguous (H, W) arrays, all uint8 or all uint16
     (the stored codes as the reader returned them); no (C, H, W) copy is made.
+    Instead of ``gt``, truth may be given as ``gt_codes`` (uint8/uint16 (H, W), the
+    stored codes of an id channel) and ``gt_table`` (int32, the class index of every
+    code, -1 = ignored), looked up inside the kernel.
     """
     if not isinstance(codes, tuple) or not codes:
         raise TypeError("codes: expected a non-empty tuple of (H, W) code arrays")
@@ -513,6 +538,8 @@ def classify_planes_lut(
                          f"found {box_class.shape[0]}")
     n_classes = _check_classes(class_ids, box_class)
     gt = _check_gt(gt, shape, n_classes)
+    if gt_codes is not None or gt_table is not None:
+        gt_codes, gt_table = _check_coded_gt(gt, gt_codes, gt_table, shape, n_classes)
     n_pixels = height * width
     # Read-only views throughout: the kernel is compiled per argument type, and writable
     # and read-only arrays are different types to numba (a mixed tuple would not even be
@@ -520,7 +547,9 @@ def classify_planes_lut(
     labels, confusion, ignored = run_lut_planes(tuple(_readonly(c.reshape(n_pixels)) for c in codes), _readonly(luts),
                                        _readonly(valid.reshape(n_pixels)), _readonly(box_class),
                                        _readonly(class_ids), None if gt is None else _readonly(gt.reshape(n_pixels)),
-                                       _thread_count(n_threads))
+                                       _thread_count(n_threads),
+                                       None if gt_codes is None else _readonly(gt_codes.reshape(n_pixels)),
+                                       None if gt_table is None else _readonly(gt_table))
     return ClassifyResult(labels=labels.reshape(height, width), confusion=confusion, overlap=None,
                           ignored=ignored)
 
@@ -537,15 +566,19 @@ def _flat_f32(name: str, x: Any) -> NDArray[np.float32]:
     return np.ascontiguousarray(x).reshape(-1)
 
 
-def unorm_codes(x: NDArray[np.float32], bits: int, *, n_threads: int | None = None) -> tuple[NDArray[np.uint32], int]:
-    """``(codes, n_outside)``: the n-bit UNORM codes of float32 values (bits <= 12), and how
-    many values are non-finite or beyond [0, 1] by more than 1e-3 (their codes mean nothing)."""
+def unorm_codes(x: NDArray[np.float32], bits: int, *, dtype: type = np.uint32,
+                n_threads: int | None = None) -> tuple[NDArray[Any], int]:
+    """``(codes, n_outside)``: the n-bit UNORM codes of float32 values (bits <= 12) as
+    ``dtype`` (uint32, or uint16/uint8 when they fit), and how many values are non-finite or
+    beyond [0, 1] by more than 1e-3 (their codes mean nothing)."""
     from gbuftools.kernels._scalar import unorm_codes as kernel
 
     if not 1 <= bits <= 12:
         raise ValueError(f"bits: the float32 code kernel handles 1-12 bits, found {bits}")
+    if np.dtype(dtype) not in (np.uint32, np.uint16, np.uint8) or 2**bits > np.iinfo(dtype).max + 1:
+        raise ValueError(f"dtype: {np.dtype(dtype)} cannot hold {bits}-bit codes")
     flat = _flat_f32("x", x)
-    out = np.empty(flat.shape[0], np.uint32)
+    out = np.empty(flat.shape[0], dtype)
     bad = np.zeros(_thread_count(n_threads), np.int64)
     with _threads_ctx(bad.shape[0]):
         kernel(flat, np.float32(2**bits - 1), out, bad)

@@ -225,6 +225,29 @@ for _i in range(64):
     _DEBRUIJN_INDEX[(((1 << _i) * _DEBRUIJN_INT) & (2**64 - 1)) >> 58] = _i
 
 
+@njit(**NJIT)
+def _lut_block(codes: tuple[NDArray[np.uint16], ...], luts: NDArray[np.uint64], full: np.uint64,
+               valid_blk: NDArray[np.bool_], box_class: NDArray[np.int32], s: int, e: int,
+               mask: NDArray[np.uint64], pred: NDArray[np.int32]) -> None:
+    """pred[:e - s] = the class index of pixels s..e: the lowest set bit of the AND of
+    their table words (first box wins), 0 where none is set or the pixel is not valid."""
+    m = e - s
+    empty = full ^ full
+    for j in range(m):
+        mask[j] = full if valid_blk[j] else empty
+    # A homogeneous tuple is indexed at run time, so one loop serves any count.
+    for c in range(len(codes)):
+        row = codes[c][s:e]
+        table = luts[c]
+        for j in range(m):
+            mask[j] &= table[row[j]]
+    for j in range(m):
+        w = np.uint64(mask[j])
+        low = w & (~w + np.uint64(1))
+        b = _DEBRUIJN_INDEX[(low * _DEBRUIJN) >> np.uint64(58)]
+        pred[j] = box_class[b] if w != 0 else 0
+
+
 @njit(**PARALLEL_NJIT)
 def lut_planes_kernel(
     codes: tuple[NDArray[np.uint16], ...],
@@ -234,6 +257,8 @@ def lut_planes_kernel(
     box_class: NDArray[np.int32],
     class_ids: NDArray[np.uint16],
     gt: NDArray[np.int32],
+    gt_codes: NDArray[np.uint8],
+    gt_table: NDArray[np.int32],
     labels: NDArray[np.uint16],
     conf_parts: NDArray[np.int64],
     n_chunks: int,
@@ -246,13 +271,15 @@ def lut_planes_kernel(
     ``codes`` is a tuple of per-channel code arrays (all uint8 or all uint16), as a
     reader returns them, so no (C, N) copy is made; ``luts`` is (C, L) of the narrowest
     unsigned type that holds a bit per box (uint8 for up to 8 boxes: eight times less
-    table to keep in cache), ``full`` its all-ones word. Compiled on first use for each
-    channel count, code type and word type, then cached like the others."""
+    table to keep in cache), ``full`` its all-ones word. Truth is ``gt`` (class indices)
+    or, when ``gt`` is empty and ``gt_codes`` is not, ``gt_table[gt_codes]``: the stored
+    codes of an id channel and the class of every code, so no index array is made.
+    Compiled on first use for each channel count, code type and word type, then cached."""
     n = labels.shape[0]
     n_classes = class_ids.shape[0]
     ignored_cell = n_classes * n_classes
     step = (n + n_chunks - 1) // n_chunks
-    debruijn_index = _DEBRUIJN_INDEX
+    by_code = gt.shape[0] == 0 and gt_codes.shape[0] > 0
     for t in prange(n_chunks):
         start = min(t * step, n)
         stop = min(start + step, n)
@@ -260,26 +287,18 @@ def lut_planes_kernel(
         mask = np.empty(_BLOCK, luts.dtype)
         pred = np.empty(_BLOCK, np.int32)
         slot = np.empty(_BLOCK, np.int64)
-        empty = full ^ full
+        truth = np.empty(_BLOCK, np.int32)
         for s in range(start, stop, _BLOCK):
             e = min(s + _BLOCK, stop)
-            m = e - s
-            valid_blk = valid[s:e]
-            for j in range(m):
-                mask[j] = full if valid_blk[j] else empty
-            # A homogeneous tuple is indexed at run time, so one loop serves any count.
-            for c in range(len(codes)):
-                row = codes[c][s:e]
-                table = luts[c]
-                for j in range(m):
-                    mask[j] &= table[row[j]]
-            for j in range(m):
-                w = np.uint64(mask[j])
-                low = w & (~w + np.uint64(1))
-                b = debruijn_index[(low * _DEBRUIJN) >> np.uint64(58)]
-                pred[j] = box_class[b] if w != 0 else 0
-            _emit_block(pred, class_ids, labels[s:e], gt[s:e] if score else gt, hist, slot, m, score,
-                        n_classes, ignored_cell)
+            _lut_block(codes, luts, full, valid[s:e], box_class, s, e, mask, pred)
+            if by_code:
+                gc = gt_codes[s:e]
+                for j in range(e - s):
+                    truth[j] = gt_table[gc[j]]
+                gt_blk = truth
+            else:
+                gt_blk = gt[s:e] if score else gt
+            _emit_block(pred, class_ids, labels[s:e], gt_blk, hist, slot, e - s, score, n_classes, ignored_cell)
 
 
 def run_lut_planes(
@@ -290,18 +309,22 @@ def run_lut_planes(
     class_ids: NDArray[np.uint16],
     gt: NDArray[np.int32] | None,
     n_chunks: int,
+    gt_codes: NDArray[np.uint8] | None = None,
+    gt_table: NDArray[np.int32] | None = None,
 ) -> tuple[NDArray[np.uint16], NDArray[np.int64] | None, int | None]:
     """Run :func:`lut_planes_kernel`; return flat labels, the summed matrix and the ignored count."""
     n_classes = class_ids.shape[0]
-    score = gt is not None
+    score = gt is not None or gt_codes is not None
     labels = np.empty(valid.shape[0], np.uint16)
     conf_parts = _confusion_parts(n_classes, n_chunks, score)
     if gt is None:
-        gt = np.empty(0, np.int32)
-        gt.flags.writeable = False  # the type of a real truth array, so no second compilation
+        gt = _readonly_empty(np.int32)
+    if gt_codes is None:
+        gt_codes, gt_table = _readonly_empty(np.uint8), _readonly_empty(np.int32)
     full = luts.dtype.type(np.iinfo(luts.dtype).max)
     with threads(n_chunks):
-        lut_planes_kernel(codes, luts, full, valid, box_class, class_ids, gt, labels, conf_parts, n_chunks, score)
+        lut_planes_kernel(codes, luts, full, valid, box_class, class_ids, gt, gt_codes, gt_table, labels,
+                          conf_parts, n_chunks, score)
     if not score:
         return labels, None, None
     return labels, _sum_confusion(conf_parts, n_classes), _ignored(conf_parts, n_classes)
@@ -350,6 +373,13 @@ def _confusion_parts(n_classes: int, n_chunks: int, score: bool) -> NDArray[np.i
     used = (n_classes * n_classes + 1) * N_SUB
     row = (-(-used // 8) + 8) * 8 if score else 0
     return np.zeros((n_chunks, row), np.int64)
+
+
+def _readonly_empty(dtype: type) -> NDArray[np.generic]:
+    # The type of a real (read-only) argument, so an absent one adds no compilation.
+    a = np.empty(0, dtype)
+    a.flags.writeable = False
+    return a
 
 
 def _ignored(conf_parts: NDArray[np.int64], n_classes: int) -> int:

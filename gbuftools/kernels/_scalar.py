@@ -23,7 +23,8 @@ _I64_RW = types.Array(types.int64, 1, "C")
 # OpenMP threading layer such a kernel cost ~24 ms per call here instead of ~1 ms.
 
 
-@njit(types.void(_F32_RO, types.float32, types.Array(types.uint32, 1, "C"), _I64_RW), **PARALLEL_NJIT)
+@njit([types.void(_F32_RO, types.float32, types.Array(t, 1, "C"), _I64_RW)
+       for t in (types.uint32, types.uint16, types.uint8)], **PARALLEL_NJIT)
 def unorm_codes(x: NDArray[np.float32], scale: np.float32, out: NDArray[np.uint32], bad: NDArray[np.int64]) -> None:
     """UNORM codes floor(x * scale + 0.5) clipped to [0, scale], in float32 as ops._codes
     computes them for up to 12 bits; ``bad[t]`` counts chunk t's values outside the accepted
@@ -47,7 +48,7 @@ def unorm_codes(x: NDArray[np.float32], scale: np.float32, out: NDArray[np.uint3
             count += np.int64(not (v >= lo and v <= hi))
             c = np.floor(v * scale + half)
             c = min(max(c, zero), scale)
-            os_[i] = np.uint32(c) if c == c else np.uint32(0)
+            os_[i] = c if c == c else zero
         bad[t] = count
 
 

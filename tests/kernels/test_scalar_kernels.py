@@ -111,6 +111,27 @@ def test_lut_over_separate_planes_matches_the_oracle(data: st.DataObject, n_chan
     assert np.array_equal(got.labels, labels)
     assert np.array_equal(got.confusion, confusion)
     assert got.ignored == int((gt < 0).sum())
+    # The same truth as stored codes and a per-code class table, looked up in the kernel.
+    gt_table = rng.integers(-1, n_classes + 1, 256).astype(np.int32)
+    gt_codes = rng.integers(0, 256, (h, w)).astype(np.uint8)
+    by_code = kernels.classify_planes_lut(tuple(codes), luts, valid, box_class, class_ids, None,
+                                          gt_codes=gt_codes, gt_table=gt_table, n_threads=threads)
+    _, want = classify_confusion_lut_reference(codes.astype(np.int64), values, lo, hi, box_class, class_ids,
+                                               gt_table[gt_codes], valid)
+    assert np.array_equal(by_code.labels, labels) and np.array_equal(by_code.confusion, want)
+    assert by_code.ignored == int((gt_table[gt_codes] < 0).sum())
+
+
+def test_coded_truth_is_checked() -> None:
+    args = ((np.zeros((2, 2), np.uint8),), np.zeros((1, 65536), np.uint8), np.ones((2, 2), bool),
+            np.ones(1, np.int32), np.arange(2, dtype=np.uint16), None)
+    with pytest.raises(ValueError, match=r"class indices in -1\.\.1, found 0\.\.2"):
+        kernels.classify_planes_lut(*args, gt_codes=np.zeros((2, 2), np.uint8),
+                                    gt_table=np.arange(256, dtype=np.int32) % 3)
+    with pytest.raises(ValueError, match="every uint8 code"):
+        kernels.classify_planes_lut(*args, gt_codes=np.zeros((2, 2), np.uint8), gt_table=np.zeros(10, np.int32))
+    with pytest.raises(TypeError, match="give both"):
+        kernels.classify_planes_lut(*args, gt_codes=np.zeros((2, 2), np.uint8))
 
 
 def test_planes_of_mixed_code_types_are_refused() -> None:

@@ -60,7 +60,7 @@ def test_a_bad_code_falls_back_to_the_array_path_and_its_error(tmp_path: Path) -
 
 @pytest.mark.parametrize("dump", sorted(DUMPS))
 def test_classifying_from_codes_equals_classifying_decoded_floats(dump: str) -> None:
-    from gbuftools.classify import classify
+    from gbuftools.classify import classify, coded_truth, truth_from_channel
     from gbuftools.frame import Frame
     from gbuftools.rules import load_rules
 
@@ -78,6 +78,18 @@ def test_classifying_from_codes_equals_classifying_decoded_floats(dump: str) -> 
     b_labels, b_conf = classify(floats, rules, truth=truth)
     assert np.array_equal(a_labels.labels, b_labels.labels)
     assert np.array_equal(a_conf.counts, b_conf.counts)
+    # Truth from the dump's own id channel: looked up per code inside the table kernel when
+    # the channel is held as codes, or as an index array; the same scores either way.
+    if rules.ground_truth is not None and rules.ground_truth.channel in capture.profile.decodable:
+        frame = capture.read(capture.frames[0])
+        by_codes = coded_truth(frame, rules)
+        as_array = truth_from_channel(frame, rules)
+        if by_codes is not None:
+            assert np.array_equal(by_codes.indices(), as_array)
+            c_labels, c_conf = classify(frame, rules, truth=by_codes)
+            d_labels, d_conf = classify(floats, rules, truth=as_array)
+            assert np.array_equal(c_labels.labels, d_labels.labels)
+            assert np.array_equal(c_conf.counts, d_conf.counts) and c_conf.ignored == d_conf.ignored
 
 
 def test_an_overshooting_code_on_a_kept_channel_is_an_error(tmp_path: Path) -> None:
@@ -117,3 +129,35 @@ def test_code_flags_mark_refused_codes_and_values_outside_the_range() -> None:
     depth_key = (half.str, (("reversed_z_to_view_depth", (("near", 10.0),)),), np.dtype(np.float32).str)
     depth_flags = decode_module._code_flags(depth_key, "depth")
     assert depth_flags[code[-0.5]] & 1 and depth_flags[code[0.25]] == 0
+
+
+@pytest.mark.parametrize("bits", [2, 8, 10, 12])
+@pytest.mark.parametrize("op", ["quantize", "unorm_to_uint"])
+def test_unorm_data_saved_as_float_decodes_through_codes(bits: int, op: str, tmp_path: Path) -> None:
+    """A UNORM texel stored as float32 (a float EXR of an 8- or 10-bit target) is snapped to
+    its code by a kernel and decoded through a table over the 2^bits codes: the same values
+    as the array path, codes of the narrowest type, and refused values still refused."""
+    from gbuftools.io import pick_target, read_image_file, write_exr
+    from gbuftools.profiles.schema import ChannelSpec, OpCall
+
+    rng = np.random.default_rng(bits)
+    x = (rng.integers(0, 2**bits, (19, 23)) / (2**bits - 1)).astype(np.float32)
+    x += rng.uniform(-2e-4, 2e-4, x.shape).astype(np.float32)
+    name = "roughness" if op == "quantize" else "stencil"
+    if op == "unorm_to_uint" and bits > 8:
+        name = "object_id"
+    spec = ChannelSpec(name=name, target="T", components=("R",), ops=(OpCall(op, (("bits", bits),)),),
+                       when=(), note="")
+
+    def raw_of(data: np.ndarray) -> object:
+        write_exr(tmp_path / "t.exr", {"R": data})
+        return pick_target(read_image_file(tmp_path / "t.exr"), ("R",), name="T")
+
+    raw = raw_of(x)
+    coded = decode_module._decode_by_table(spec, raw, {})
+    assert coded is not None and coded.codes.dtype == (np.uint8 if bits <= 8 else np.uint16)
+    slow = decode_module._run_chain(spec, raw, {}, "test")
+    assert np.array_equal(coded.gather(coded.table, coded.codes).astype(slow.dtype), slow)
+    bad = x.copy()
+    bad[3, 4] = 1.5
+    assert decode_module._decode_by_table(spec, raw_of(bad), {}) is None
