@@ -10,7 +10,7 @@ import numpy as np
 from gbuftools._typing import AnyArray, IndexArray, LabelArray
 from gbuftools.channels import split_component
 from gbuftools.errors import CaptureError, RulesError
-from gbuftools.frame import Frame
+from gbuftools.frame import Coded, Frame
 from gbuftools.metrics import Confusion
 from gbuftools.rules import GroundTruth, RuleSet
 
@@ -85,6 +85,7 @@ def coded_truth(frame: Frame, rules: RuleSet) -> CodedTruth | None:
         return None
     keys, mapped = _truth_pairs(frame, rules)
     coded = frame.coded[gt.channel]
+    coded.verify(frame.valid)
     return CodedTruth(coded.codes, _lookup(coded.table, keys, mapped, 0))
 
 
@@ -194,15 +195,16 @@ def ignore_in_eval(truth: IndexArray, rules: RuleSet) -> IndexArray:
 
 # Box tables by rules digest and the code tables they were built from (kept alive here, so
 # their ids stay theirs); a run reuses one entry for every frame.
-_LUT_CACHE: dict[tuple[object, ...], tuple[tuple[AnyArray, ...], AnyArray]] = {}
+_LUT_CACHE: dict[tuple[object, ...], tuple[tuple[AnyArray, ...], AnyArray, AnyArray | None]] = {}
 _LUT_CACHE_SIZE = 32
 
 
-def _code_inputs(frame: Frame, rules: RuleSet, refs: tuple[str, ...],
-                 lo: AnyArray, hi: AnyArray) -> tuple[tuple[AnyArray, ...], AnyArray] | None:
-    """The stored codes of every channel the boxes read and their box tables, or None when
-    the float path must be used: a ref that is not a coded scalar channel, more boxes than
-    a table word holds, or overlap checking (which the table kernel does not do)."""
+def _code_inputs(frame: Frame, rules: RuleSet, refs: tuple[str, ...], lo: AnyArray,
+                 hi: AnyArray) -> tuple[tuple[AnyArray, ...], AnyArray, AnyArray | None, list[Coded]] | None:
+    """The stored codes of every channel the boxes read, their box tables and flag tables
+    (None when no code of any is marked), and the coded channels; or None when the float
+    path must be used: a ref that is not a coded scalar channel, more boxes than a table
+    word holds, or overlap checking (which the table kernel does not do)."""
     from gbuftools.kernels import LUT_SIZE, MAX_LUT_BOXES, build_luts, narrow_luts
 
     if rules.on_overlap == "error" or not refs or lo.shape[0] > MAX_LUT_BOXES:
@@ -226,11 +228,17 @@ def _code_inputs(frame: Frame, rules: RuleSet, refs: tuple[str, ...],
             values.append(v)
         if len(_LUT_CACHE) >= _LUT_CACHE_SIZE:
             _LUT_CACHE.pop(next(iter(_LUT_CACHE)))
-        hit = _LUT_CACHE[key] = (tables, narrow_luts(build_luts(lo, hi, values), lo.shape[0]))
+        flags = None
+        if any(c.flags is not None for c in coded):
+            flags = np.zeros((len(coded), LUT_SIZE), np.uint8)
+            for i, c in enumerate(coded):
+                if c.flags is not None:
+                    flags[i, :c.flags.shape[0]] = c.flags
+        hit = _LUT_CACHE[key] = (tables, narrow_luts(build_luts(lo, hi, values), lo.shape[0]), flags)
     codes = tuple(c.codes for c in coded)
     if len({c.dtype for c in codes}) > 1:
         codes = tuple(c.astype(np.uint16) for c in codes)
-    return codes, hit[1]
+    return codes, hit[1], hit[2], coded
 
 
 def classify(frame: Frame, rules: RuleSet, *, truth: IndexArray | CodedTruth | None = None,
@@ -281,7 +289,13 @@ def classify(frame: Frame, rules: RuleSet, *, truth: IndexArray | CodedTruth | N
         result = classify_planes_lut(from_codes[0], from_codes[1], frame.valid, compiled.box_class,
                                      compiled.class_ids, None if coded_gt else truth,
                                      gt_codes=truth.codes if coded_gt else None,
-                                     gt_table=truth.table if coded_gt else None, n_threads=n_threads)
+                                     gt_table=truth.table if coded_gt else None, flags=from_codes[2],
+                                     n_threads=n_threads)
+        if result.flagged is not None:
+            # The codes were checked in the same pass: a marked one gets the decoder's error.
+            for c, (refused, breaking) in zip(from_codes[3], result.flagged, strict=True):
+                if refused or breaking:
+                    c.verify(frame.valid)
     else:
         if isinstance(truth, CodedTruth):
             truth = truth.indices()

@@ -192,10 +192,20 @@ def _gather(table: AnyArray, codes: AnyArray) -> AnyArray:
     return gather_codes(table, codes)[0]
 
 
-def _decode_by_table(spec: ChannelSpec, raw: RawTarget, camera: Mapping[str, float]) -> Coded | None:
+def _count_flags(codes: AnyArray, flags: AnyArray, valid: AnyArray) -> tuple[int, int]:
+    from gbuftools.kernels import flag_counts
+
+    return flag_counts((codes,), (flags,), valid)[0]
+
+
+def _decode_by_table(spec: ChannelSpec, raw: RawTarget, camera: Mapping[str, float],
+                     where: str = "", source: str = "") -> Coded | None:
     """The channel as its stored codes and code table, or None when the chain cannot use one.
-    Nothing is gathered here: decode checks the codes against the table's flags, and the
-    float array is made only when something reads it."""
+
+    Nothing is gathered or checked here: the float array is made when something reads
+    it, and whoever reads the codes checks them against the table's flags (Coded.verify,
+    or the table kernel in its classification pass). A marked code then takes the array
+    path, whose error, naming ``where`` and ``source``, is the one raised."""
     key = _table_key(spec, raw, camera)
     if key is None:
         return None
@@ -213,7 +223,14 @@ def _decode_by_table(spec: ChannelSpec, raw: RawTarget, camera: Mapping[str, flo
         table = _code_table(key)
     except OpInputError:
         return None  # an op without a stated domain refused some code: use the array path
-    return Coded(codes, table, _gather, CHANNELS[spec.name].dtype)
+
+    def fail(valid: AnyArray) -> None:
+        # The flags are a superset: a NaN the chain passes through is marked, though the
+        # array path only objects to it on valid pixels. The array path decides.
+        _check_range(spec.name, _run_chain(spec, raw, camera, where), valid, where, source)
+
+    flags = _code_flags(key, spec.name) if _any_flag(key, spec.name) else None
+    return Coded(codes, table, _gather, CHANNELS[spec.name].dtype, flags, _count_flags, fail)
 
 
 def _materialise(spec: ChannelSpec, raw: RawTarget, camera: Mapping[str, float], where: str,
@@ -379,7 +396,6 @@ def decode(profile: Profile, targets: Mapping[str, RawTarget], *, camera: Mappin
     absent: dict[str, str] = {}
     id_names: dict[str, dict[str, int]] = {}
     unnamed: dict[str, str] = {}
-    from gbuftools.kernels import flag_counts
 
     for name in profile.stored_inputs(names):
         spec = profile.channels[name]
@@ -394,7 +410,7 @@ def decode(profile: Profile, targets: Mapping[str, RawTarget], *, camera: Mappin
             absent[name] = why
             continue
         where = f"frame {frame_id}: channel {name}"
-        as_codes = _decode_by_table(spec, raw, camera)
+        as_codes = _decode_by_table(spec, raw, camera, where, f"{raw.path} {spec.source}")
         if as_codes is None:
             out[name] = _run_chain(spec, raw, camera, where)
         else:
@@ -418,24 +434,11 @@ def decode(profile: Profile, targets: Mapping[str, RawTarget], *, camera: Mappin
                                  coded.pop(name))
     size = next(iter(targets.values())).size
     valid = _valid_mask(profile, out, coded, size)
-    kept, flags = [], []
-    for name in coded:
-        spec = profile.channels[name]
-        key = _table_key(spec, targets[spec.target], camera)
-        assert key is not None
-        f = _code_flags(key, name)
-        # A table without a flagged code (8-bit ids, UNORM codes the kernel already
-        # checked) needs no pass over the frame.
-        if _any_flag(key, name):
-            kept.append(name)
-            flags.append(f)
-    counts = flag_counts(tuple(coded[n].codes for n in kept), tuple(flags), valid)
-    for name, (n_refused, n_breaking) in zip(kept, counts, strict=True):
-        if n_refused or n_breaking:
-            # Rare: make the array, whose path raises the error that names the problem.
-            spec = profile.channels[name]
-            out[name] = _materialise(spec, targets[spec.target], camera, f"frame {frame_id}: channel {name}",
-                                     coded.pop(name))
+    # The channels that define validity were read through their codes just now; the other
+    # coded channels are checked by whatever reads them.
+    for name in (*profile.valid_finite, *profile.valid_nonzero):
+        if name in coded:
+            coded[name].verify(valid)
     for name, arr in out.items():
         spec = profile.channels[name]
         _check_range(name, arr, valid, f"frame {frame_id}: channel {name}",

@@ -66,28 +66,50 @@ class Coded:
     the codes lets classification test boxes through per-code tables without
     ever making the float array. ``gather`` computes ``table[codes]`` (decode
     passes its parallel kernel).
+
+    ``flags`` marks, per code, values decoding must not accept (bit 0: the chain
+    refuses the code, anywhere; bit 1: the value leaves the channel's range, on
+    valid pixels); None when no code is marked. Whoever reads the codes checks
+    them: ``Frame.channels`` when it makes the array, the table kernel in the same
+    pass as the boxes. ``check(codes, flags, valid)`` counts marked pixels per bit,
+    and ``fail(valid)`` decodes them by the array path, which raises its error if it
+    has one (the marks are a superset: a NaN on a pixel that is not valid is allowed).
     """
 
     codes: AnyArray
     table: AnyArray
     gather: Callable[[AnyArray, AnyArray], AnyArray]
     dtype: np.dtype
+    flags: AnyArray | None = None
+    check: Callable[[AnyArray, AnyArray, AnyArray], tuple[int, int]] | None = None
+    fail: Callable[[AnyArray], None] | None = None
+
+    def verify(self, valid: AnyArray) -> None:
+        """Raise the decoding error, if there is one, when a marked code occurs (bit 0
+        anywhere, bit 1 where valid)."""
+        if self.flags is None or self.check is None or self.fail is None:
+            return
+        refused, breaking = self.check(self.codes, self.flags, valid)
+        if refused or breaking:
+            self.fail(valid)
 
 
 class _Channels(Mapping[str, AnyArray]):
     """A frame's channels: decoded arrays, and coded ones made into arrays on first access."""
 
-    __slots__ = ("_arrays", "_coded")
+    __slots__ = ("_arrays", "_coded", "_valid")
 
-    def __init__(self, arrays: dict[str, AnyArray], coded: dict[str, Coded]) -> None:
+    def __init__(self, arrays: dict[str, AnyArray], coded: dict[str, Coded], valid: AnyArray) -> None:
         self._arrays = arrays
         self._coded = coded
+        self._valid = valid
 
     def __getitem__(self, name: str) -> AnyArray:
         arr = self._arrays.get(name)
         if arr is not None:
             return arr
         c = self._coded[name]
+        c.verify(self._valid)
         arr = np.ascontiguousarray(c.gather(c.table, c.codes).astype(c.dtype, copy=False))
         arr.flags.writeable = False
         self._arrays[name] = arr
@@ -156,7 +178,7 @@ class Frame:
             )
         valid = np.ascontiguousarray(self.valid).view()
         valid.flags.writeable = False
-        object.__setattr__(self, "channels", _Channels(frozen, dict(self.coded)))
+        object.__setattr__(self, "channels", _Channels(frozen, dict(self.coded), valid))
         object.__setattr__(self, "coded", MappingProxyType(dict(self.coded)))
         object.__setattr__(self, "valid", valid)
 

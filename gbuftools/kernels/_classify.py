@@ -228,9 +228,12 @@ for _i in range(64):
 @njit(**NJIT)
 def _lut_block(codes: tuple[NDArray[np.uint16], ...], luts: NDArray[np.uint64], full: np.uint64,
                valid_blk: NDArray[np.bool_], box_class: NDArray[np.int32], s: int, e: int,
-               mask: NDArray[np.uint64], pred: NDArray[np.int32]) -> None:
+               mask: NDArray[np.uint64], pred: NDArray[np.int32], flags: NDArray[np.uint8],
+               flagged: NDArray[np.int64], check: bool) -> None:
     """pred[:e - s] = the class index of pixels s..e: the lowest set bit of the AND of
-    their table words (first box wins), 0 where none is set or the pixel is not valid."""
+    their table words (first box wins), 0 where none is set or the pixel is not valid.
+    With ``check``, ``flagged[c]`` also counts channel c's codes marked in ``flags[c]``
+    (bit 0 anywhere, bit 1 on valid pixels), in the same pass over the codes."""
     m = e - s
     empty = full ^ full
     for j in range(m):
@@ -241,6 +244,16 @@ def _lut_block(codes: tuple[NDArray[np.uint16], ...], luts: NDArray[np.uint64], 
         table = luts[c]
         for j in range(m):
             mask[j] &= table[row[j]]
+        if check:
+            marks = flags[c]
+            anywhere = 0
+            on_valid = 0
+            for j in range(m):
+                f = marks[row[j]]
+                anywhere += f & 1
+                on_valid += (f >> 1) & valid_blk[j]
+            flagged[c, 0] += anywhere
+            flagged[c, 1] += on_valid
     for j in range(m):
         w = np.uint64(mask[j])
         low = w & (~w + np.uint64(1))
@@ -261,6 +274,8 @@ def lut_planes_kernel(
     gt_table: NDArray[np.int32],
     labels: NDArray[np.uint16],
     conf_parts: NDArray[np.int64],
+    flags: NDArray[np.uint8],
+    flag_parts: NDArray[np.int64],
     n_chunks: int,
     score: bool,
 ) -> None:
@@ -274,12 +289,15 @@ def lut_planes_kernel(
     table to keep in cache), ``full`` its all-ones word. Truth is ``gt`` (class indices)
     or, when ``gt`` is empty and ``gt_codes`` is not, ``gt_table[gt_codes]``: the stored
     codes of an id channel and the class of every code, so no index array is made.
-    Compiled on first use for each channel count, code type and word type, then cached."""
+    When ``flags`` is not empty, chunk t counts each channel's marked codes into
+    ``flag_parts[t]`` (see :func:`_lut_block`). Compiled on first use for each channel
+    count, code type and word type, then cached."""
     n = labels.shape[0]
     n_classes = class_ids.shape[0]
     ignored_cell = n_classes * n_classes
     step = (n + n_chunks - 1) // n_chunks
     by_code = gt.shape[0] == 0 and gt_codes.shape[0] > 0
+    check = flags.shape[0] > 0
     for t in prange(n_chunks):
         start = min(t * step, n)
         stop = min(start + step, n)
@@ -290,7 +308,7 @@ def lut_planes_kernel(
         truth = np.empty(_BLOCK, np.int32)
         for s in range(start, stop, _BLOCK):
             e = min(s + _BLOCK, stop)
-            _lut_block(codes, luts, full, valid[s:e], box_class, s, e, mask, pred)
+            _lut_block(codes, luts, full, valid[s:e], box_class, s, e, mask, pred, flags, flag_parts[t], check)
             if by_code:
                 gc = gt_codes[s:e]
                 for j in range(e - s):
@@ -311,8 +329,10 @@ def run_lut_planes(
     n_chunks: int,
     gt_codes: NDArray[np.uint8] | None = None,
     gt_table: NDArray[np.int32] | None = None,
-) -> tuple[NDArray[np.uint16], NDArray[np.int64] | None, int | None]:
-    """Run :func:`lut_planes_kernel`; return flat labels, the summed matrix and the ignored count."""
+    flags: NDArray[np.uint8] | None = None,
+) -> tuple[NDArray[np.uint16], NDArray[np.int64] | None, int | None, NDArray[np.int64] | None]:
+    """Run :func:`lut_planes_kernel`; return flat labels, the summed matrix, the ignored count
+    and, with ``flags``, the marked-code counts per channel (C, 2)."""
     n_classes = class_ids.shape[0]
     score = gt is not None or gt_codes is not None
     labels = np.empty(valid.shape[0], np.uint16)
@@ -322,12 +342,17 @@ def run_lut_planes(
     if gt_codes is None:
         gt_codes, gt_table = _readonly_empty(np.uint8), _readonly_empty(np.int32)
     full = luts.dtype.type(np.iinfo(luts.dtype).max)
+    flag_parts = np.zeros((n_chunks, len(codes) if flags is not None else 0, 2), np.int64)
+    if flags is None:
+        flags = np.empty((0, luts.shape[1]), np.uint8)
+        flags.flags.writeable = False
     with threads(n_chunks):
         lut_planes_kernel(codes, luts, full, valid, box_class, class_ids, gt, gt_codes, gt_table, labels,
-                          conf_parts, n_chunks, score)
+                          conf_parts, flags, flag_parts, n_chunks, score)
+    flagged = flag_parts.sum(axis=0) if flag_parts.shape[1] else None
     if not score:
-        return labels, None, None
-    return labels, _sum_confusion(conf_parts, n_classes), _ignored(conf_parts, n_classes)
+        return labels, None, None, flagged
+    return labels, _sum_confusion(conf_parts, n_classes), _ignored(conf_parts, n_classes), flagged
 
 
 def default_thread_count() -> int:

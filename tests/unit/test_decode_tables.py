@@ -8,7 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from gbuftools.classify import classify
 from gbuftools.pipeline import open_capture
+from gbuftools.rules import load_rules
 from gbuftools.sample_dumps import DUMPS
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -54,8 +56,15 @@ def test_a_bad_code_falls_back_to_the_array_path_and_its_error(tmp_path: Path) -
     ch = {k: v.pixels.copy() for k, v in OpenEXR.File(str(path), separate_channels=True).parts[0].channels.items()}
     ch["R"][90, 160] = np.float16(np.nan)
     OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}, ch).write(str(path))
-    with pytest.raises(InvalidPixelsError, match=r"frame HighresScreenshot00012: channel metallic: 1 valid pixel"):
-        list(open_capture(tmp_path, "unreal-bufferviz"))
+    capture = open_capture(tmp_path, "unreal-bufferviz")
+    frame = capture.read(next(f for f in capture.frames if f.frame_id == "HighresScreenshot00012"))
+    # The codes are checked by whoever reads them: making the array, or classifying from
+    # the codes, and either way the array path's error is raised.
+    message = r"frame HighresScreenshot00012: channel metallic: 1 valid pixel"
+    with pytest.raises(InvalidPixelsError, match=message):
+        frame.channels["metallic"]
+    with pytest.raises(InvalidPixelsError, match=message):
+        classify(frame, load_rules(ROOT / "examples" / "rules" / "sample_scene.toml"))
 
 
 @pytest.mark.parametrize("dump", sorted(DUMPS))
@@ -93,9 +102,9 @@ def test_classifying_from_codes_equals_classifying_decoded_floats(dump: str) -> 
 
 
 def test_an_overshooting_code_on_a_kept_channel_is_an_error(tmp_path: Path) -> None:
-    """A channel kept as codes (never gathered) is still range-checked: a half 1.0625 in the
-    metallic buffer visualisation, on a valid pixel, is caught by the code table's flags and
-    reported with the array path's message."""
+    """A channel kept as codes (never gathered) is still range-checked when read: a half
+    1.0625 in the metallic buffer visualisation, on a valid pixel, is caught by the code
+    table's flags in the classification pass and reported with the array path's message."""
     import OpenEXR
 
     from gbuftools.errors import InvalidPixelsError
@@ -113,8 +122,12 @@ def test_an_overshooting_code_on_a_kept_channel_is_an_error(tmp_path: Path) -> N
     ch["R"][y, x] = np.float16(1.0625)
     OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}, ch).write(str(path))
     message = r"channel metallic: values must lie in \[0.0, 1.0\], found \[0, 1.0625\]"
+    bad = capture.read(target)
+    assert "metallic" in bad.coded
     with pytest.raises(InvalidPixelsError, match=message):
-        capture.read(target)
+        classify(bad, load_rules(ROOT / "examples" / "rules" / "sample_scene.toml"))
+    with pytest.raises(InvalidPixelsError, match=message):
+        bad.channels["metallic"]
 
 
 def test_code_flags_mark_refused_codes_and_values_outside_the_range() -> None:
