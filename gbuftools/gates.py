@@ -11,11 +11,12 @@ from xml.etree import ElementTree as ET
 
 from gbuftools.errors import GateError, OutputError
 from gbuftools.io import write_bytes_atomic
-from gbuftools.metrics import Confusion
+from gbuftools.metrics import BoundaryCounts, Confusion
 from gbuftools.report import Report, to_jsonable
 
-SUMMARY_METRICS = ("pixel_accuracy", "mean_iou")
-CLASS_METRICS = ("iou", "dice", "precision", "recall")
+SUMMARY_METRICS = ("pixel_accuracy", "mean_iou", "mean_boundary_f")
+CLASS_METRICS = ("iou", "dice", "precision", "recall", "boundary_f")
+BOUNDARY_METRICS = ("mean_boundary_f", "boundary_f")
 _CLASS_REF = re.compile(r"^class:(?P<cls>.+)\.(?P<metric>[a-z_]+)$")
 
 
@@ -29,19 +30,27 @@ class Metric:
     def __str__(self) -> str:
         return self.name if self.cls is None else f"class:{self.cls}.{self.name}"
 
-    def value(self, report: Report, confusion: Confusion | None = None) -> float:
-        """The metric on ``confusion`` (the report's total by default); NaN when undefined."""
+    def value(self, report: Report, confusion: Confusion | None = None,
+              boundary: BoundaryCounts | None = None) -> float:
+        """The metric on ``confusion`` / ``boundary`` (the report's totals by default); NaN when undefined."""
+        if self.cls is not None and self.cls not in report.class_names[1:]:
+            raise GateError(f"gate {self}: no class {self.cls!r} in the report (classes: "
+                            f"{', '.join(report.class_names[1:])})")
+        if self.name in BOUNDARY_METRICS:
+            b = report.boundary if boundary is None else boundary
+            if b is None:
+                raise GateError(f"gate {self}: the report has no boundary scores (written by a gbuftools "
+                                "older than boundary F); evaluate the capture again")
+            return b.mean_f(report.scored) if self.cls is None else b.f(report.class_names.index(self.cls))
         c = report.total if confusion is None else confusion
         if self.cls is None:
             return c.pixel_accuracy if self.name == "pixel_accuracy" else c.mean_iou(report.scored)
-        if self.cls not in report.class_names[1:]:
-            raise GateError(f"gate {self}: no class {self.cls!r} in the report (classes: "
-                            f"{', '.join(report.class_names[1:])})")
         return float(getattr(c, self.name)(report.class_names.index(self.cls)))
 
 
 def parse_metric(text: str) -> Metric:
-    """``mean_iou``, ``pixel_accuracy`` or ``class:NAME.(iou|dice|precision|recall)``."""
+    """``mean_iou``, ``pixel_accuracy``, ``mean_boundary_f`` or
+    ``class:NAME.(iou|dice|precision|recall|boundary_f)``."""
     text = text.strip()
     if text in SUMMARY_METRICS:
         return Metric(text)
@@ -129,9 +138,10 @@ class Comparison:
 def compare(baseline: Report, candidate: Report, max_drop: list[tuple[Metric, float]]) -> Comparison:
     """Gate the candidate on how far each metric fell below the baseline.
 
-    Per class, every class metric of both reports; per frame (those in both), pixel
-    accuracy and mean IoU with the drop, worst first. A class the candidate lacks is
-    an error: the two reports scored different rules.
+    Per class, every class metric of both reports (boundary F only when both have it);
+    per frame (those in both), pixel accuracy, mean IoU (and mean boundary F when both
+    have it) with the drop, worst first. A class the candidate lacks is an error: the two
+    reports scored different rules.
     """
     missing = [n for n in baseline.class_names[1:] if n not in candidate.class_names]
     if missing:
@@ -142,22 +152,27 @@ def compare(baseline: Report, candidate: Report, max_drop: list[tuple[Metric, fl
         base, cand = metric.value(baseline), metric.value(candidate)
         ok = not math.isnan(cand) and (math.isnan(base) or base - cand <= allowed + 1e-12)
         gates.append(GateResult("max-drop", str(metric), allowed, cand, base, ok))
+    both = baseline.boundary is not None and candidate.boundary is not None
+    class_metrics = [m for m in CLASS_METRICS if both or m not in BOUNDARY_METRICS]
     classes: dict[str, dict[str, dict[str, float | None]]] = {}
     for name in baseline.class_names[1:]:
         classes[name] = {}
-        for m in CLASS_METRICS:
+        for m in class_metrics:
             b, c = Metric(m, name).value(baseline), Metric(m, name).value(candidate)
             classes[name][m] = {"baseline": b, "candidate": c, "drop": b - c}
-    base_frames = {f.frame: f.confusion for f in baseline.frames}
-    cand_frames = {f.frame: f.confusion for f in candidate.frames}
+    base_frames = {f.frame: f for f in baseline.frames}
+    cand_frames = {f.frame: f for f in candidate.frames}
     frames = []
-    for frame, conf in cand_frames.items():
+    for frame, result in cand_frames.items():
         if frame not in base_frames:
             continue
         row: dict[str, Any] = {"frame": frame}
         for m in SUMMARY_METRICS:
-            b = Metric(m).value(baseline, base_frames[frame])
-            c = Metric(m).value(candidate, conf)
+            if m in BOUNDARY_METRICS and not both:
+                continue
+            base = base_frames[frame]
+            b = Metric(m).value(baseline, base.confusion, base.boundary)
+            c = Metric(m).value(candidate, result.confusion, result.boundary)
             row[m] = {"baseline": b, "candidate": c, "drop": b - c}
         frames.append(row)
     frames.sort(key=lambda r: -(r["pixel_accuracy"]["drop"] if not math.isnan(r["pixel_accuracy"]["drop"]) else 0))

@@ -39,6 +39,7 @@ from gbuftools.errors import (
 from gbuftools.frame import Frame
 from gbuftools.io import read_label_image, read_raw, write_bytes_atomic, write_exr, write_image
 from gbuftools.io.capture import FrameFiles, camera_for, find_frames
+from gbuftools.metrics import DEFAULT_BOUNDARY_TOLERANCE, boundary_counts
 from gbuftools.profiles import OPS, Profile, discover, load_profile
 from gbuftools.report import FrameResult, Report
 from gbuftools.rules import RuleSet
@@ -180,9 +181,10 @@ def frame_truth(frame: Frame, rules: RuleSet, gt_dir: Path | None) -> IndexArray
     return truth_from_labels(labels, rules, source=str(path))
 
 
-def score_frame(capture: Capture, frame: FrameFiles, rules: RuleSet, *,
-                gt_dir: Path | None = None) -> tuple[Frame, LabelMap, FrameResult]:
-    """Read, decode, classify and score one frame."""
+def score_frame(capture: Capture, frame: FrameFiles, rules: RuleSet, *, gt_dir: Path | None = None,
+                boundary_tolerance: int | None = DEFAULT_BOUNDARY_TOLERANCE) -> tuple[Frame, LabelMap, FrameResult]:
+    """Read, decode, classify and score one frame; boundary counts at ``boundary_tolerance`` px
+    unless it is None."""
     timing: dict[str, float] = {}
     decoded = capture.read(frame, timing)
     t0 = time.perf_counter()
@@ -199,9 +201,15 @@ def score_frame(capture: Capture, frame: FrameFiles, rules: RuleSet, *,
     else:
         truth = coded_truth(decoded, rules) or truth_from_channel(decoded, rules)
     label_map, conf = classify(decoded, rules, truth=truth)
-    timing["classify_score"] = time.perf_counter() - t0
     assert conf is not None
-    return decoded, label_map, FrameResult(frame.frame_id, conf, timing)
+    boundary = None
+    if boundary_tolerance is not None:
+        boundary = boundary_counts(
+            label_map.labels, truth.indices() if isinstance(truth, CodedTruth) else truth,
+            class_ids=(0, *(c.id for c in rules.classes)), names=conf.names, tolerance=boundary_tolerance,
+            ignore=tuple(i + 1 for i, c in enumerate(rules.classes) if c.ignore_in_eval))
+    timing["classify_score"] = time.perf_counter() - t0
+    return decoded, label_map, FrameResult(frame.frame_id, conf, timing, boundary)
 
 
 def warm_up() -> None:
@@ -211,14 +219,17 @@ def warm_up() -> None:
     one = np.zeros((1, 1, 1), np.float32)
     classify_confusion(one, np.ones((1, 1), bool), np.zeros((1, 1), np.float32), np.ones((1, 1), np.float32),
                        np.ones(1, np.int32), np.array([0, 1], np.uint16), np.zeros((1, 1), np.int32))
+    boundary_counts(np.zeros((1, 1), np.uint16), np.zeros((1, 1), np.int32), class_ids=(0,), names=("unlabelled",))
 
 
 def evaluate_dir(path: str | Path, *, profile: Profile | str, rules: RuleSet, gt_dir: str | Path | None = None,
-                 camera: Mapping[str, float] | None = None, progress: Progress | None = None) -> Report:
+                 camera: Mapping[str, float] | None = None, progress: Progress | None = None,
+                 boundary_tolerance: int | None = DEFAULT_BOUNDARY_TOLERANCE) -> Report:
     """Score every frame of a capture against its ground truth.
 
     Truth comes from the rules' ``[ground_truth]`` channel, or from label
     images ``<gt_dir>/<frame>.png`` holding class ids, which take precedence.
+    Boundary F is scored at ``boundary_tolerance`` pixels (None skips it).
     """
     profile = _profile(profile)
     gt = Path(gt_dir) if gt_dir is not None else None
@@ -230,7 +241,7 @@ def evaluate_dir(path: str | Path, *, profile: Profile | str, rules: RuleSet, gt
     warm_up()
     results = []
     for frame in cap.frames:
-        results.append(score_frame(cap, frame, rules, gt_dir=gt)[2])
+        results.append(score_frame(cap, frame, rules, gt_dir=gt, boundary_tolerance=boundary_tolerance)[2])
         if progress:
             progress(frame.frame_id)
     names = class_names(rules)

@@ -296,3 +296,41 @@ def masked_stats_reference(x: np.ndarray, valid: np.ndarray) -> tuple[int, float
     nums = sel[~np.isnan(sel)]
     return int(np.isnan(sel).sum()), float(nums.min()) if nums.size else np.inf, \
         float(nums.max()) if nums.size else -np.inf
+
+
+def boundary_counts_reference(pred: np.ndarray, class_ids: np.ndarray, truth: np.ndarray, tolerance: int,
+                              ignore: tuple[int, ...] = ()) -> np.ndarray:
+    """Oracle for :func:`gbuftools.kernels.boundary_counts`: (K, 4) int64 of matched predicted,
+    predicted, matched true and true boundary pixels per class index, by brute-force distances."""
+    n_classes = class_ids.shape[0]
+    index = {int(c): k for k, c in enumerate(class_ids)}
+    p = np.vectorize(lambda v: index[int(v)], otypes=[np.int64])(pred) if pred.size else pred.astype(np.int64)
+    t = truth.astype(np.int64).copy()
+    t[np.isin(t, ignore)] = -1
+    kept = t != -1
+    height, width = t.shape
+
+    def edges(labels: np.ndarray, k: int) -> np.ndarray:
+        mask = (labels == k) & kept
+        edge = np.zeros_like(mask)
+        for dy, dx in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+            for y in range(height):
+                for x in range(width):
+                    yy, xx = y + dy, x + dx
+                    if mask[y, x] and 0 <= yy < height and 0 <= xx < width and kept[yy, xx] \
+                            and labels[yy, xx] != k:
+                        edge[y, x] = True
+        return edge
+
+    def matched(a: np.ndarray, b: np.ndarray) -> int:
+        pa, pb = np.argwhere(a), np.argwhere(b)
+        if len(pa) == 0 or len(pb) == 0:
+            return 0
+        d2 = ((pa[:, None, :] - pb[None, :, :]) ** 2).sum(axis=2)
+        return int((d2.min(axis=1) <= tolerance * tolerance).sum())
+
+    out = np.zeros((n_classes, 4), np.int64)
+    for k in range(n_classes):
+        pe, te = edges(p, k), edges(t, k)
+        out[k] = (matched(pe, te), pe.sum(), matched(te, pe), te.sum())
+    return out

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ast
+import logging
 from pathlib import Path
 
 import pytest
@@ -19,7 +20,14 @@ def test_import_contracts_hold(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.syspath_prepend(str(ROOT))
     # The contracts live in pyproject.toml ([tool.importlinter]): layers as in DESIGN.md,
     # click only in cli, OpenEXR/OpenImageIO only in io, numba only in kernels.
-    assert lint_imports(config_filename=str(ROOT / "pyproject.toml"), no_cache=True) == 0
+    # lint_imports disables the loggers of the package it analyses; later tests read
+    # gbuftools' log lines, so put them back.
+    loggers = {name: logging.getLogger(name).disabled for name in ("gbuftools", *logging.root.manager.loggerDict)}
+    try:
+        assert lint_imports(config_filename=str(ROOT / "pyproject.toml"), no_cache=True) == 0
+    finally:
+        for name, disabled in loggers.items():
+            logging.getLogger(name).disabled = disabled
 
 
 @pytest.mark.parametrize("path", MODULES, ids=lambda p: str(p.relative_to(ROOT)))

@@ -107,17 +107,24 @@ def report(r: Report) -> None:
     doc = r.to_dict()
     names = list(r.class_names[1:])
     rows = []
+    s = doc["summary"]
+    # Reports read back from before boundary scores existed have none: their columns are left out.
+    bf = "mean_boundary_f" in s
     for f in doc["frames"]:
         rows.append([f["frame"], _fmt(f["pixel_accuracy"], True), _fmt(f["mean_iou"]),
+                     *([_fmt(f["mean_boundary_f"])] if bf else []),
                      *(_fmt(f["classes"][n]["iou"]) for n in names)])
-    s = doc["summary"]
     rows.append(["TOTAL", _fmt(s["pixel_accuracy"], True), _fmt(s["mean_iou"]),
+                 *([_fmt(s["mean_boundary_f"])] if bf else []),
                  *(_fmt(s["classes"][n]["iou"]) for n in names)])
-    click.echo(_table(rows, ["frame", "pixel acc", "mean IoU", *(f"IoU {n}" for n in names)]))
+    click.echo(_table(rows, ["frame", "pixel acc", "mean IoU", *(["mean bF"] if bf else []),
+                             *(f"IoU {n}" for n in names)]))
     click.echo("")
     crow = [[n, str(c["id"]), _fmt(c["iou"]), _fmt(c["dice"]), _fmt(c["precision"]), _fmt(c["recall"]),
-             str(c["tp"]), str(c["fp"]), str(c["fn"])] for n, c in s["classes"].items()]
-    click.echo(_table(crow, ["class", "id", "IoU", "Dice", "precision", "recall", "tp", "fp", "fn"]))
+             *([_fmt(c["boundary_f"])] if bf else []), str(c["tp"]), str(c["fp"]), str(c["fn"])]
+            for n, c in s["classes"].items()]
+    click.echo(_table(crow, ["class", "id", "IoU", "Dice", "precision", "recall",
+                             *([f"boundary F ({s['boundary_tolerance']} px)"] if bf else []), "tp", "fp", "fn"]))
     t = doc["timing"]["seconds_per_frame"]
     click.echo(f"\n{len(doc['frames'])} frame(s), {s['pixels']} pixels scored, {s['ignored_pixels']} ignored; "
                f"seconds per frame: read {_fmt(t['read'])}, decode {_fmt(t['decode'])}, "

@@ -22,6 +22,7 @@ from gbuftools.cli._options import (
     rules_option,
 )
 from gbuftools.cli._progress import frame_bar, frames_in
+from gbuftools.metrics import DEFAULT_BOUNDARY_TOLERANCE
 from gbuftools.pipeline import evaluate_dir, rules_channels, write_report
 from gbuftools.rules import load_rules
 
@@ -43,15 +44,19 @@ log = logging.getLogger("gbuftools")
               help="How many frames of lowest pixel accuracy the HTML report shows with their errors.")
 @click.option("--fail-under", "fail_under_", multiple=True, metavar="METRIC=VALUE",
               help="Exit 1 when METRIC is below VALUE: mean_iou=0.8, pixel_accuracy=0.98, "
-                   "class:foliage.iou=0.9 (repeatable).")
+                   "class:foliage.iou=0.9, mean_boundary_f=0.9, class:foliage.boundary_f=0.9 (repeatable).")
+@click.option("--boundary-tolerance", type=click.IntRange(min=0), default=DEFAULT_BOUNDARY_TOLERANCE,
+              show_default=True, metavar="PX",
+              help="Boundary F: a boundary pixel matches one of the other map within PX pixels (Euclidean), "
+                   "whatever the image size.")
 @junit_option
 @overwrite_option
 @click.pass_context
 def command(ctx: click.Context, capture: Path, profile: str, options: tuple[str, ...], rules_path: Path,
             camera: tuple[str, ...], gt_dir: Path | None, as_json: bool, output: Path | None,
-            html_path: Path | None, worst: int, fail_under_: tuple[str, ...], junit: Path | None,
-            overwrite: bool) -> None:
-    """Pixel accuracy, IoU, Dice, precision and recall per frame and in total.
+            html_path: Path | None, worst: int, fail_under_: tuple[str, ...], boundary_tolerance: int,
+            junit: Path | None, overwrite: bool) -> None:
+    """Pixel accuracy, IoU, Dice, precision, recall and boundary F per frame and in total.
 
     With --fail-under, exit code 1 when a gate fails (after writing every output)."""
     from gbuftools.export.html import refuse_existing, write_html_report
@@ -62,7 +67,8 @@ def command(ctx: click.Context, capture: Path, profile: str, options: tuple[str,
     for path in (p for p in (html_path, junit) if p is not None):
         refuse_existing(path, overwrite=overwrite)
     with frame_bar("scored", frames_in(capture, prof, channels=rules_channels(rules, gt_dir=gt_dir))) as progress:
-        report = evaluate_dir(capture, profile=prof, rules=rules, gt_dir=gt_dir, camera=cam, progress=progress)
+        report = evaluate_dir(capture, profile=prof, rules=rules, gt_dir=gt_dir, camera=cam, progress=progress,
+                              boundary_tolerance=boundary_tolerance)
     if output is not None:
         write_report(report, output, overwrite=overwrite)
     if html_path is not None:

@@ -132,17 +132,27 @@ def _summary(report: Report) -> str:
         f"<tr><th>pixels ignored</th>{_num(s['ignored_pixels'])}</tr>",
         f"<tr><th>frames</th>{_num(len(report.frames))}</tr>",
     ]
-    head = "".join(f"<th>{h}</th>" for h in ("class", "id", "IoU", "Dice", "precision", "recall", "tp", "fp", "fn"))
+    # A report read back from before boundary scores existed has none: their cells are left out.
+    boundary = "mean_boundary_f" in s
+    if boundary:
+        rows.append(f"<tr><th>mean boundary F ({s['boundary_tolerance']} px)</th>{_num(s['mean_boundary_f'])}</tr>")
+    metrics = ("iou", "dice", "precision", "recall", *(("boundary_f",) if boundary else ()), "tp", "fp", "fn")
+    heads = ("class", "id", "IoU", "Dice", "precision", "recall", *(("boundary F",) if boundary else ()),
+             "tp", "fp", "fn")
+    head = "".join(f"<th>{h}</th>" for h in heads)
     crows = []
     for k, (name, c) in enumerate(s["classes"].items(), start=1):
         note = "" if k in report.scored else " (not scored)"
-        cells = "".join(_num(c[m]) for m in ("iou", "dice", "precision", "recall", "tp", "fp", "fn"))
+        cells = "".join(_num(c[m]) for m in metrics)
         crows.append(f'<tr data-class="{html.escape(name)}"><th>{html.escape(name)}{note}</th>'
                      f'{_num(c["id"])}{cells}</tr>')
     return (f'<table id="totals">{"".join(rows)}</table>\n'
             f'<table id="per-class"><tr>{head}</tr>{"".join(crows)}</table>\n'
             "<p>Mean IoU averages the defined IoUs of the scored classes; n/a marks a score that is "
-            "undefined (a class absent from both truth and prediction).</p>")
+            "undefined (a class absent from both truth and prediction).</p>"
+            + ("<p>Boundary F is 2PR/(P+R) over a class's boundary pixels (a pixel with a 4-neighbour of "
+               "another class): P is the share of predicted ones within the tolerance (Euclidean, in pixels) "
+               "of a true one, R the converse; pixels of ignored truth take no part.</p>" if boundary else ""))
 
 
 def _frames_table(report: Report, worst: Sequence[str]) -> str:

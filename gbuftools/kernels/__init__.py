@@ -19,6 +19,8 @@ from gbuftools.kernels._classify import threads as _threads_ctx
 __all__ = [
     "ClassifyResult",
     "and_keep",
+    "boundary_counts",
+    "boundary_offsets",
     "build_luts",
     "classify_confusion",
     "classify_confusion_lut",
@@ -625,3 +627,84 @@ def masked_stats(x: NDArray[np.float32], valid: NDArray[np.bool_], *,
     with _threads_ctx(parts.shape[0]):
         kernel(flat, np.ascontiguousarray(valid).reshape(-1), parts)
     return int(parts[:, 0].sum()), float(parts[:, 1].min()), float(parts[:, 2].max())
+
+
+
+def boundary_offsets(tolerance: int) -> tuple[NDArray[np.int32], NDArray[np.int32]]:
+    """``(dy, dx)`` of every pixel offset with ``dy**2 + dx**2 <= tolerance**2``, nearest first."""
+    r = np.arange(-tolerance, tolerance + 1)
+    dy, dx = (a.ravel() for a in np.meshgrid(r, r, indexing="ij"))
+    d2 = dy * dy + dx * dx
+    keep = d2 <= tolerance * tolerance
+    order = np.argsort(d2[keep], kind="stable")
+    return (np.ascontiguousarray(dy[keep][order], np.int32), np.ascontiguousarray(dx[keep][order], np.int32))
+
+
+def boundary_counts(pred: NDArray[np.uint16], class_ids: NDArray[np.uint16], truth: NDArray[np.int32],
+                    tolerance: int, *, ignore: tuple[int, ...] = (), n_threads: int | None = None) -> NDArray[np.int64]:
+    """Boundary pixels of each class in prediction and truth, and how many lie near the other's.
+
+    A pixel is a boundary pixel of its class when one of its 4-neighbours inside the
+    image holds another class. Pixels whose truth is ignored (-1, or a class index in
+    ``ignore``) are cut out of both maps, as if beyond the image: they are never boundary
+    pixels and never make a neighbour one. A predicted boundary pixel of class k is
+    matched when a true boundary pixel of class k lies within ``tolerance`` pixels in
+    Euclidean distance (``dy**2 + dx**2 <= tolerance**2``, the disk of DAVIS' boundary
+    measure and of MATLAB's ``bfscore``), and symmetrically for true boundary pixels.
+    Matches are not one-to-one.
+
+    Parameters
+    ----------
+    pred : ndarray of uint16, shape (H, W), C-contiguous
+        Predicted label ids (a label map), each one of ``class_ids``.
+    class_ids : ndarray of uint16, shape (K,)
+        Label id of each class index, distinct, ``class_ids[0] == 0``.
+    truth : ndarray of int32, shape (H, W), C-contiguous
+        Truth class indices 0..K-1, -1 = ignored.
+    tolerance : int
+        Matching distance in pixels, >= 0 (0: the same pixel).
+    ignore : tuple of int
+        Class indices whose truth pixels are ignored (``ignore_in_eval`` classes).
+    n_threads : int or None
+        Row chunks and threads; the result is the same for every value.
+
+    Returns
+    -------
+    ndarray of int64, shape (K, 4)
+        Per class index: matched predicted, predicted, matched true and true boundary pixels.
+    """
+    from gbuftools.kernels._boundary import boundary_flags, boundary_match
+
+    pred = _check_array("pred", pred, np.uint16, 2, "(H, W)")
+    truth = _check_array("truth", truth, np.int32, 2, "(H, W)")
+    _check_shape("truth", truth, pred.shape, "(H, W) of pred")
+    n_classes = _check_classes(class_ids, np.zeros(0, np.int32))
+    if np.unique(class_ids).shape[0] != n_classes:
+        raise ValueError(f"class_ids: expected distinct label ids, found {class_ids.tolist()}")
+    if isinstance(tolerance, (bool, np.bool_)) or not isinstance(tolerance, (int, np.integer)) or tolerance < 0:
+        raise ValueError(f"tolerance: expected a whole number of pixels >= 0, found {tolerance!r}")
+    bad = [i for i in ignore if not 1 <= i < n_classes]
+    if bad:
+        raise ValueError(f"ignore: expected class indices in 1..{n_classes - 1}, found {bad}")
+    id_index = np.full(LUT_SIZE, -1, np.int32)
+    id_index[class_ids] = np.arange(n_classes, dtype=np.int32)
+    known = (id_index >= 0).astype(np.uint8)
+    if ignore:
+        # A copy only for rules with ignore_in_eval classes; the kernel then sees one ignored value.
+        truth = np.where(np.isin(truth, ignore), np.int32(-1), truth)
+    dy, dx = boundary_offsets(int(tolerance))
+    # Padded to whole 8-byte words, which the match pass skips when all zero.
+    flags = np.empty(-(-pred.size // 8) * 8, np.uint8)
+    flags[pred.size:] = 0
+    parts = np.zeros((_thread_count(n_threads), n_classes + 1, 4), np.int64)
+    with _threads_ctx(parts.shape[0]):
+        boundary_flags(_readonly(pred), _readonly(truth), _readonly(known), flags, parts)
+        n_bad_ids, n_bad_truth = (int(v) for v in parts[:, n_classes, :2].sum(axis=0))
+        if n_bad_ids or n_bad_truth:
+            raise ValueError(
+                f"pred, truth: expected label ids among class_ids {class_ids.tolist()} and truth indices in "
+                f"-1..{n_classes - 1}, found {n_bad_ids} pixel(s) with another label id and {n_bad_truth} with "
+                "another truth value")
+        boundary_match(_readonly(pred), _readonly(truth), _readonly(flags), _readonly(class_ids),
+                       _readonly(id_index), _readonly(dy), _readonly(dx), parts)
+    return parts[:, :n_classes].sum(axis=0)

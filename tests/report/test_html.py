@@ -128,11 +128,13 @@ def test_summary_numbers_are_the_reports(report_html: tuple[Path, str]) -> None:
     s = report.summary()
     totals = [value(row[0]) for row in page.cells["totals"]]
     assert same(totals[0], s["pixel_accuracy"]) and same(totals[1], s["mean_iou"])
-    assert totals[2:] == [s["pixels"], s["ignored_pixels"], len(report.frames)]
+    assert totals[2:5] == [s["pixels"], s["ignored_pixels"], len(report.frames)]
+    assert same(totals[5], s["mean_boundary_f"]) and len(totals) == 6
     rows = [r for r in page.cells["per-class"] if r]
     assert len(rows) == len(s["classes"])
     for row, c in zip(rows, s["classes"].values(), strict=True):
-        expected = [c["id"], c["iou"], c["dice"], c["precision"], c["recall"], c["tp"], c["fp"], c["fn"]]
+        expected = [c["id"], c["iou"], c["dice"], c["precision"], c["recall"], c["boundary_f"], c["tp"], c["fp"],
+                    c["fn"]]
         assert all(same(value(got), want) for got, want in zip(row, expected, strict=True)), (row, expected)
     frames = [r for r in page.cells["per-frame"] if r]
     for row, f in zip(frames, report.frames, strict=True):
