@@ -6,7 +6,9 @@ CustomStencil as float) from the synthetic scene, ZIP-compressed and uncompresse
 then times per frame, medians over the frames:
 - the bare read: OpenEXR reading the same files gbuftools opens, with the same threads
   (several for compressed files, one for uncompressed ones);
-- gbuftools end to end (read, decode, classify, score) through the library;
+- gbuftools end to end (read, decode, classify, score) through the library: the confusion
+  metrics (pixel accuracy, IoU, Dice, precision, recall), and also with the boundary F-score,
+  which evaluate computes by default;
 - a naive single-process numpy pipeline (all targets, numpy decode, numpy masks);
 and prints the ratios. Absolute times vary on shared machines; ratios are measured in one run.
 """
@@ -91,24 +93,26 @@ def main() -> int:
     warm_up()
     base = args.folder or pathlib.Path(tempfile.mkdtemp(prefix="gbuf-e2e-"))
     print(f"1920x1080 Unreal frames, rules {rules.id}; medians over {args.frames} frames x {args.reps}")
-    print(f"{'files':>12} {'bare read ms':>13} {'gbuftools ms':>13} {'ratio':>7} {'naive ms':>9} "
-          f"{'naive/gbuf':>11}")
+    print(f"{'files':>12} {'bare read ms':>13} {'gbuftools ms':>13} {'ratio':>7} {'+ boundary F':>13} "
+          f"{'ratio':>7} {'naive ms':>9} {'naive/gbuf':>11}")
     for label, compression in (("ZIP", OpenEXR.ZIP_COMPRESSION), ("uncompressed", OpenEXR.NO_COMPRESSION)):
         folder = base / label
         if not folder.is_dir():
             write_frames(folder, args.frames, compression)
         capture = open_capture(folder, profile, channels=[*rules.channels, "stencil"])
         needed = capture.targets
-        bare, ours, simple = [], [], []
+        bare, ours, with_bf, simple = [], [], [], []
         for frame in capture.frames:
             paths = [str(frame.files[t]) for t in needed]
             # The same reader with the same thread policy gbuftools applies to each file.
             bare.append(median_seconds(lambda: [OpenEXR.File(p, separate_channels=True, num_threads=_threads_for(
                 pathlib.Path(p))).parts[0].channels for p in paths], args.reps))
-            ours.append(median_seconds(lambda: score_frame(capture, frame, rules), args.reps))
+            ours.append(median_seconds(lambda: score_frame(capture, frame, rules, boundary_tolerance=None),
+                                       args.reps))
+            with_bf.append(median_seconds(lambda: score_frame(capture, frame, rules), args.reps))
             simple.append(median_seconds(lambda: naive(folder, frame.frame_id, rules), args.reps))
-        b, o, s = (1000 * statistics.median(v) for v in (bare, ours, simple))
-        print(f"{label:>12} {b:>13.1f} {o:>13.1f} {o / b:>7.2f} {s:>9.1f} {s / o:>11.2f}")
+        b, o, f, s = (1000 * statistics.median(v) for v in (bare, ours, with_bf, simple))
+        print(f"{label:>12} {b:>13.1f} {o:>13.1f} {o / b:>7.2f} {f:>13.1f} {f / b:>7.2f} {s:>9.1f} {s / o:>11.2f}")
     print(f"targets opened by gbuftools for these rules: {', '.join(needed)}")
     return 0
 
