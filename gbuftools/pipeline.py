@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import secrets
 import shutil
 import time
@@ -43,6 +44,8 @@ from gbuftools.metrics import DEFAULT_BOUNDARY_TOLERANCE, boundary_counts
 from gbuftools.profiles import OPS, Profile, discover, load_profile
 from gbuftools.report import FrameResult, Report
 from gbuftools.rules import RuleSet
+
+log = logging.getLogger("gbuftools")
 
 Progress = Callable[[str], None]
 LABEL_EXTENSIONS = ("png", "tif", "tiff")
@@ -224,12 +227,15 @@ def warm_up() -> None:
 
 def evaluate_dir(path: str | Path, *, profile: Profile | str, rules: RuleSet, gt_dir: str | Path | None = None,
                  camera: Mapping[str, float] | None = None, progress: Progress | None = None,
-                 boundary_tolerance: int | None = DEFAULT_BOUNDARY_TOLERANCE) -> Report:
+                 boundary_tolerance: int | None = DEFAULT_BOUNDARY_TOLERANCE, fail_fast: bool = False) -> Report:
     """Score every frame of a capture against its ground truth.
 
     Truth comes from the rules' ``[ground_truth]`` channel, or from label
     images ``<gt_dir>/<frame>.png`` holding class ids, which take precedence.
-    Boundary F is scored at ``boundary_tolerance`` pixels (None skips it).
+    Boundary F is scored at ``boundary_tolerance`` pixels (None skips it). A frame that
+    cannot be read or decoded (a corrupt file, a missing target, invalid pixels) is
+    listed in ``Report.failed`` with its error and the others are scored, unless
+    ``fail_fast``, which raises at the first.
     """
     profile = _profile(profile)
     gt = Path(gt_dir) if gt_dir is not None else None
@@ -240,8 +246,15 @@ def evaluate_dir(path: str | Path, *, profile: Profile | str, rules: RuleSet, gt
     cap = open_capture(path, profile, channels=rules_channels(rules, gt_dir=gt), camera=camera)
     warm_up()
     results = []
+    failed = []
     for frame in cap.frames:
-        results.append(score_frame(cap, frame, rules, gt_dir=gt, boundary_tolerance=boundary_tolerance)[2])
+        try:
+            results.append(score_frame(cap, frame, rules, gt_dir=gt, boundary_tolerance=boundary_tolerance)[2])
+        except CaptureError as err:
+            if fail_fast:
+                raise
+            log.warning("frame %s failed: %s", frame.frame_id, err)
+            failed.append((frame.frame_id, str(err)))
         if progress:
             progress(frame.frame_id)
     names = class_names(rules)
@@ -253,6 +266,7 @@ def evaluate_dir(path: str | Path, *, profile: Profile | str, rules: RuleSet, gt
         rules={"id": rules.id, "digest": rules.digest, "path": rules.path, "scored": list(scored)},
         inputs={"capture": str(path), "ground_truth": str(gt) if gt else
                 f"channel {rules.ground_truth.channel}" if rules.ground_truth else None},
+        failed=tuple(failed),
     )
 
 

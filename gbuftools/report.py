@@ -42,6 +42,8 @@ class Report:
     profile: dict[str, Any]
     rules: dict[str, Any]
     inputs: dict[str, Any]
+    failed: tuple[tuple[str, str], ...] = ()
+    """Frames that could not be scored, as (frame id, error message); they add nothing to the scores."""
 
     @property
     def total(self) -> Confusion:
@@ -102,6 +104,7 @@ class Report:
             "frames": [{"frame": f.frame, **self._frame_summary(f.confusion, f.boundary if boundary else None),
                         "timing": f.timing} for f in self.frames],
             "timing": {"seconds_per_frame": self.timing(), "frames": len(self.frames)},
+            "failed_frames": [{"frame": f, "error": e} for f, e in self.failed],
         })
         if boundary is not None:
             # Added within format_version 1: readers that predate it ignore the key, and
@@ -135,7 +138,8 @@ class Report:
                                        names, int(tolerance)))
             for f in data["frames"])
         return cls(frames, names, ids, tuple(data["rules"].get("scored", range(1, len(names)))),
-                   data["profile"], data["rules"], data["inputs"])
+                   data["profile"], data["rules"], data["inputs"],
+                   tuple((f["frame"], f["error"]) for f in data.get("failed_frames", ())))
 
 
 def to_jsonable(obj: Any) -> Any:

@@ -23,6 +23,7 @@ class ExitCode(enum.IntEnum):
     USAGE = 2
     BAD_INPUT = 3
     INTERNAL = 4
+    FRAMES_FAILED = 5
 
 
 class _Group(click.Group):
@@ -62,7 +63,8 @@ def cli(ctx: click.Context, verbose: int, quiet: bool, debug: bool) -> None:
     """Decode G-buffer captures, build masks from material intervals, and score them.
 
     Exit codes: 0 success, 1 a gate failed, 2 usage error, 3 bad input
-    (capture, profile or rules), 4 internal error.
+    (capture, profile or rules), 4 internal error, 5 some frames failed (the
+    others were processed; --fail-fast stops at the first instead).
     """
     ctx.ensure_object(dict)
     ctx.obj["debug"] = debug

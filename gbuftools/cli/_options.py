@@ -79,3 +79,7 @@ junit_option = click.option("--junit", type=click.Path(dir_okay=False, path_type
 
 gt_dir_option = click.option("--gt-dir", type=click.Path(file_okay=False, path_type=Path),
                              help="Folder of label images <frame>.png holding class ids; overrides [ground_truth].")
+
+fail_fast_option = click.option("--fail-fast", is_flag=True,
+                                help="Stop at the first frame that fails (exit 3) instead of reporting it "
+                                     "and going on (exit 5 at the end).")

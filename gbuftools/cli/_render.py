@@ -129,6 +129,10 @@ def report(r: Report) -> None:
     click.echo(f"\n{len(doc['frames'])} frame(s), {s['pixels']} pixels scored, {s['ignored_pixels']} ignored; "
                f"seconds per frame: read {_fmt(t['read'])}, decode {_fmt(t['decode'])}, "
                f"classify+score {_fmt(t['classify_score'])}")
+    if doc["failed_frames"]:
+        click.echo(f"{len(doc['failed_frames'])} frame(s) failed and are not in the scores:")
+        for f in doc["failed_frames"]:
+            click.echo(f"  {f['frame']}: {f['error']}")
 
 
 def bench(doc: dict[str, Any]) -> None:

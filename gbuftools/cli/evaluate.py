@@ -12,6 +12,7 @@ from gbuftools.cli._options import (
     camera_option,
     camera_values,
     capture_argument,
+    fail_fast_option,
     gate_values,
     gt_dir_option,
     json_option,
@@ -50,12 +51,13 @@ log = logging.getLogger("gbuftools")
               help="Boundary F: a boundary pixel matches one of the other map within PX pixels (Euclidean), "
                    "whatever the image size.")
 @junit_option
+@fail_fast_option
 @overwrite_option
 @click.pass_context
 def command(ctx: click.Context, capture: Path, profile: str, options: tuple[str, ...], rules_path: Path,
             camera: tuple[str, ...], gt_dir: Path | None, as_json: bool, output: Path | None,
             html_path: Path | None, worst: int, fail_under_: tuple[str, ...], boundary_tolerance: int,
-            junit: Path | None, overwrite: bool) -> None:
+            junit: Path | None, fail_fast: bool, overwrite: bool) -> None:
     """Pixel accuracy, IoU, Dice, precision, recall and boundary F per frame and in total.
 
     With --fail-under, exit code 1 when a gate fails (after writing every output)."""
@@ -68,7 +70,7 @@ def command(ctx: click.Context, capture: Path, profile: str, options: tuple[str,
         refuse_existing(path, overwrite=overwrite)
     with frame_bar("scored", frames_in(capture, prof, channels=rules_channels(rules, gt_dir=gt_dir))) as progress:
         report = evaluate_dir(capture, profile=prof, rules=rules, gt_dir=gt_dir, camera=cam, progress=progress,
-                              boundary_tolerance=boundary_tolerance)
+                              boundary_tolerance=boundary_tolerance, fail_fast=fail_fast)
     if output is not None:
         write_report(report, output, overwrite=overwrite)
     if html_path is not None:
@@ -77,7 +79,7 @@ def command(ctx: click.Context, capture: Path, profile: str, options: tuple[str,
         log.info("wrote the HTML report to %s", html_path)
     results = fail_under(report, floors)
     if junit is not None:
-        write_junit(junit, f"evaluate {capture}", results, overwrite=overwrite)
+        write_junit(junit, f"evaluate {capture}", results, dict(report.failed), overwrite=overwrite)
     if as_json:
         doc = report.to_dict()
         _render.emit_json({**doc, "gates": [g.to_dict() for g in results]} if floors else doc)
@@ -86,5 +88,9 @@ def command(ctx: click.Context, capture: Path, profile: str, options: tuple[str,
         if results:
             click.echo("")
             _render.gates(results)
+    if report.failed:
+        log.error("%d of %d frame(s) failed (listed above and in the report's failed_frames); the others "
+                  "were scored", len(report.failed), len(report.failed) + len(report.frames))
+        ctx.exit(ExitCode.FRAMES_FAILED)
     if not all(g.passed for g in results):
         ctx.exit(ExitCode.GATE_FAILED)

@@ -43,7 +43,10 @@ class Case:
 
     def evaluate(self, *extra: str, capture: Path | None = None, profile: str = "unreal-gbuffer",
                  rules: Path = RULES) -> list[str]:
-        return ["evaluate", str(capture or self.cap), "--profile", profile, "--rules", str(rules), *extra]
+        # --fail-fast: a bad frame ends the run with its own error (exit 3). Without it the run
+        # goes on and exits 5 (tests/cli/test_failed_frames.py).
+        return ["evaluate", str(capture or self.cap), "--profile", profile, "--rules", str(rules), "--fail-fast",
+                *extra]
 
     def text_copy(self, src: Path, name: str, old: str, new: str) -> Path:
         text = src.read_text(encoding="utf-8")
