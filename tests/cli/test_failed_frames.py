@@ -37,7 +37,7 @@ def test_the_other_frames_are_scored_and_the_failure_is_listed(capture: Path) ->
     whole = evaluate_dir(ROOT / "sample_dumps" / "unreal-gbuffer", profile="unreal-gbuffer", rules=load_rules(RULES))
     kept = [f for f in whole.frames if f.frame != "frame0012"]
     assert [f.confusion.counts.tolist() for f in report.frames] == [f.confusion.counts.tolist() for f in kept]
-    with pytest.raises(CaptureError, match="GBufferB.png"):
+    with pytest.raises(CaptureError, match=r"GBufferB\.png"):
         evaluate_dir(capture, profile="unreal-gbuffer", rules=load_rules(RULES), fail_fast=True)
 
 
