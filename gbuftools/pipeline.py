@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import os
 import secrets
 import shutil
 import time
@@ -227,7 +228,8 @@ def warm_up() -> None:
 
 def evaluate_dir(path: str | Path, *, profile: Profile | str, rules: RuleSet, gt_dir: str | Path | None = None,
                  camera: Mapping[str, float] | None = None, progress: Progress | None = None,
-                 boundary_tolerance: int | None = DEFAULT_BOUNDARY_TOLERANCE, fail_fast: bool = False) -> Report:
+                 boundary_tolerance: int | None = DEFAULT_BOUNDARY_TOLERANCE, fail_fast: bool = False,
+                 jobs: int | None = 1) -> Report:
     """Score every frame of a capture against its ground truth.
 
     Truth comes from the rules' ``[ground_truth]`` channel, or from label
@@ -236,6 +238,10 @@ def evaluate_dir(path: str | Path, *, profile: Profile | str, rules: RuleSet, gt
     cannot be read or decoded (a corrupt file, a missing target, invalid pixels) is
     listed in ``Report.failed`` with its error and the others are scored, unless
     ``fail_fast``, which raises at the first.
+
+    ``jobs`` processes score the frames (None: one per core for a capture long enough to
+    repay starting them, see :func:`resolve_jobs`); results come in frame order and are the
+    same at any ``jobs``, except the timing fields.
     """
     profile = _profile(profile)
     gt = Path(gt_dir) if gt_dir is not None else None
@@ -244,19 +250,18 @@ def evaluate_dir(path: str | Path, *, profile: Profile | str, rules: RuleSet, gt
     if gt is not None and not gt.is_dir():
         raise CaptureError(f"{gt}: ground-truth folder not found")
     cap = open_capture(path, profile, channels=rules_channels(rules, gt_dir=gt), camera=camera)
-    warm_up()
     results = []
     failed = []
-    for frame in cap.frames:
-        try:
-            results.append(score_frame(cap, frame, rules, gt_dir=gt, boundary_tolerance=boundary_tolerance)[2])
-        except CaptureError as err:
+    for frame_id, result, error in _scored_frames(cap, (rules, gt, boundary_tolerance), resolve_jobs(jobs, cap)):
+        if result is not None:
+            results.append(result)
+        else:
             if fail_fast:
-                raise
-            log.warning("frame %s failed: %s", frame.frame_id, err)
-            failed.append((frame.frame_id, str(err)))
+                raise CaptureError(error)
+            log.warning("frame %s failed: %s", frame_id, error)
+            failed.append((frame_id, error))
         if progress:
-            progress(frame.frame_id)
+            progress(frame_id)
     names = class_names(rules)
     scored = tuple(i + 1 for i, c in enumerate(rules.classes) if not c.ignore_in_eval)
     return Report(
@@ -268,6 +273,75 @@ def evaluate_dir(path: str | Path, *, profile: Profile | str, rules: RuleSet, gt
                 f"channel {rules.ground_truth.channel}" if rules.ground_truth else None},
         failed=tuple(failed),
     )
+
+
+# Starting a worker process (imports, kernel cache) costs about a second; below this many
+# frames per worker, one process with a numba thread per core is faster.
+MIN_FRAMES_PER_JOB = 8
+
+
+def resolve_jobs(jobs: int | None, capture: Capture) -> int:
+    """Worker processes for a run: ``jobs`` itself, or for None one per core when the capture
+    has at least MIN_FRAMES_PER_JOB frames per core, else 1 (in this process, every core
+    as a kernel thread)."""
+    if jobs is not None:
+        if jobs < 1:
+            raise ValueError(f"jobs: expected a positive number of processes, found {jobs}")
+        return jobs
+    cores = os.cpu_count() or 1
+    return cores if len(capture.frames) >= MIN_FRAMES_PER_JOB * cores else 1
+
+
+_WORKER: dict[str, Any] = {}
+
+
+def _worker_init(capture: Capture, job: tuple[Any, ...], threads: int) -> None:
+    # Set before the kernels load in this process: numba reads its thread count once, and
+    # jobs x threads must not exceed the cores.
+    os.environ["NUMBA_NUM_THREADS"] = str(threads)
+    os.environ["GBUFTOOLS_IO_THREADS"] = str(threads)
+    keep_freed_memory()
+    warm_up()
+    _WORKER["capture"], _WORKER["job"] = capture, job
+
+
+def _worker_score(index: int) -> tuple[str, FrameResult | None, str | None]:
+    return _score_one(_WORKER["capture"], _WORKER["job"], index)
+
+
+def _score_one(cap: Capture, job: tuple[Any, ...], index: int) -> tuple[str, FrameResult | None, str | None]:
+    rules, gt, tolerance = job
+    frame = cap.frames[index]
+    try:
+        return frame.frame_id, score_frame(cap, frame, rules, gt_dir=gt, boundary_tolerance=tolerance)[2], None
+    except CaptureError as err:
+        return frame.frame_id, None, str(err)
+
+
+def _scored_frames(capture: Capture, job: tuple[Any, ...],
+                   jobs: int) -> Iterator[tuple[str, FrameResult | None, str | None]]:
+    """(frame id, result or None, error or None) for every frame, in frame order."""
+    if jobs == 1:
+        warm_up()
+        for i in range(len(capture.frames)):
+            yield _score_one(capture, job, i)
+        return
+    import concurrent.futures
+    import multiprocessing
+
+    threads = max(1, (os.cpu_count() or 1) // jobs)
+    # spawn, not fork: a forked child inherits the parent's OpenMP thread pool in an unusable
+    # state once a parallel kernel has run.
+    with concurrent.futures.ProcessPoolExecutor(
+            max_workers=jobs, mp_context=multiprocessing.get_context("spawn"),
+            initializer=_worker_init, initargs=(capture, job, threads)) as pool:
+        try:
+            yield from pool.map(_worker_score, range(len(capture.frames)))
+        except concurrent.futures.process.BrokenProcessPool as err:
+            raise CaptureError(f"{capture.path}: a worker process died ({err}); rerun with --jobs 1 to see "
+                               "the frame that kills it") from err
+        finally:
+            pool.shutdown(cancel_futures=True)
 
 
 @contextlib.contextmanager

@@ -83,3 +83,7 @@ gt_dir_option = click.option("--gt-dir", type=click.Path(file_okay=False, path_t
 fail_fast_option = click.option("--fail-fast", is_flag=True,
                                 help="Stop at the first frame that fails (exit 3) instead of reporting it "
                                      "and going on (exit 5 at the end).")
+
+jobs_option = click.option("-j", "--jobs", type=click.IntRange(min=1), default=None,
+                           help="Worker processes (default: one per core when the capture has at least 8 frames "
+                                "per core, else this process with a kernel thread per core).")

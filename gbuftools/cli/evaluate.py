@@ -15,6 +15,7 @@ from gbuftools.cli._options import (
     fail_fast_option,
     gate_values,
     gt_dir_option,
+    jobs_option,
     json_option,
     junit_option,
     overwrite_option,
@@ -52,12 +53,13 @@ log = logging.getLogger("gbuftools")
                    "whatever the image size.")
 @junit_option
 @fail_fast_option
+@jobs_option
 @overwrite_option
 @click.pass_context
 def command(ctx: click.Context, capture: Path, profile: str, options: tuple[str, ...], rules_path: Path,
             camera: tuple[str, ...], gt_dir: Path | None, as_json: bool, output: Path | None,
             html_path: Path | None, worst: int, fail_under_: tuple[str, ...], boundary_tolerance: int,
-            junit: Path | None, fail_fast: bool, overwrite: bool) -> None:
+            junit: Path | None, fail_fast: bool, jobs: int | None, overwrite: bool) -> None:
     """Pixel accuracy, IoU, Dice, precision, recall and boundary F per frame and in total.
 
     With --fail-under, exit code 1 when a gate fails (after writing every output)."""
@@ -70,7 +72,7 @@ def command(ctx: click.Context, capture: Path, profile: str, options: tuple[str,
         refuse_existing(path, overwrite=overwrite)
     with frame_bar("scored", frames_in(capture, prof, channels=rules_channels(rules, gt_dir=gt_dir))) as progress:
         report = evaluate_dir(capture, profile=prof, rules=rules, gt_dir=gt_dir, camera=cam, progress=progress,
-                              boundary_tolerance=boundary_tolerance, fail_fast=fail_fast)
+                              boundary_tolerance=boundary_tolerance, fail_fast=fail_fast, jobs=jobs)
     if output is not None:
         write_report(report, output, overwrite=overwrite)
     if html_path is not None:

@@ -1,0 +1,68 @@
+"""evaluate --jobs: frames scored by worker processes give the report of one process, in frame order."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+
+from gbuftools.cli import cli
+from gbuftools.pipeline import MIN_FRAMES_PER_JOB, _worker_init, evaluate_dir, open_capture, resolve_jobs
+from gbuftools.rules import load_rules
+
+ROOT = Path(__file__).resolve().parents[2]
+GBUFFER = ROOT / "sample_dumps" / "unreal-gbuffer"
+RULES = ROOT / "examples" / "rules" / "sample_scene.toml"
+pytestmark = pytest.mark.slow
+
+
+def _without_timing(doc: dict) -> dict:
+    doc = json.loads(json.dumps(doc))
+    doc.pop("timing")
+    for frame in doc["frames"]:
+        frame.pop("timing")
+    return doc
+
+
+def test_two_processes_give_the_report_of_one(tmp_path: Path) -> None:
+    capture = tmp_path / "cap"
+    shutil.copytree(GBUFFER, capture)
+    broken = capture / "frame0012" / "GBufferB.png"
+    broken.write_bytes(broken.read_bytes()[:100])
+    rules = load_rules(RULES)
+    one = evaluate_dir(capture, profile="unreal-gbuffer", rules=rules, jobs=1)
+    two = evaluate_dir(capture, profile="unreal-gbuffer", rules=rules, jobs=2)
+    assert _without_timing(one.to_dict()) == _without_timing(two.to_dict())
+    assert [f.frame for f in two.frames] == ["frame0000", "frame0024"] and two.failed[0][0] == "frame0012"
+
+
+def test_cli_jobs(tmp_path: Path) -> None:
+    outs = []
+    for jobs in ("1", "2"):
+        out = tmp_path / f"r{jobs}.json"
+        result = CliRunner().invoke(cli, ["evaluate", str(GBUFFER), "-p", "unreal-gbuffer", "-r", str(RULES),
+                                          "--jobs", jobs, "-o", str(out)])
+        assert result.exit_code == 0, result.stderr
+        outs.append(_without_timing(json.loads(out.read_text())))
+    assert outs[0] == outs[1]
+    result = CliRunner().invoke(cli, ["evaluate", str(GBUFFER), "-p", "unreal-gbuffer", "-r", str(RULES),
+                                      "--jobs", "0"])
+    assert result.exit_code == 2 and "--jobs" in result.stderr
+
+
+def test_default_jobs_and_threads_per_worker(monkeypatch: pytest.MonkeyPatch) -> None:
+    cap = open_capture(GBUFFER, "unreal-gbuffer")
+    # Three frames do not repay starting workers; an explicit count is taken as given.
+    assert resolve_jobs(None, cap) == 1 and resolve_jobs(3, cap) == 3
+    assert MIN_FRAMES_PER_JOB * (os.cpu_count() or 1) > len(cap.frames)
+    with pytest.raises(ValueError, match="positive"):
+        resolve_jobs(0, cap)
+    # A worker's kernels and EXR reads get cores // jobs threads, so jobs x threads <= cores.
+    monkeypatch.setenv("NUMBA_NUM_THREADS", "99")
+    monkeypatch.setenv("GBUFTOOLS_IO_THREADS", "99")
+    _worker_init(cap, (load_rules(RULES), None, None), 1)
+    assert os.environ["NUMBA_NUM_THREADS"] == "1" and os.environ["GBUFTOOLS_IO_THREADS"] == "1"
