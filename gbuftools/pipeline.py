@@ -257,9 +257,9 @@ def evaluate_dir(path: str | Path, *, profile: Profile | str, rules: RuleSet, gt
             results.append(result)
         else:
             if fail_fast:
-                raise CaptureError(error)
+                raise error
             log.warning("frame %s failed: %s", frame_id, error)
-            failed.append((frame_id, error))
+            failed.append((frame_id, str(error)))
         if progress:
             progress(frame_id)
     names = class_names(rules)
@@ -305,22 +305,23 @@ def _worker_init(capture: Capture, job: tuple[Any, ...], threads: int) -> None:
     _WORKER["capture"], _WORKER["job"] = capture, job
 
 
-def _worker_score(index: int) -> tuple[str, FrameResult | None, str | None]:
+def _worker_score(index: int) -> tuple[str, FrameResult | None, CaptureError | None]:
     return _score_one(_WORKER["capture"], _WORKER["job"], index)
 
 
-def _score_one(cap: Capture, job: tuple[Any, ...], index: int) -> tuple[str, FrameResult | None, str | None]:
+def _score_one(cap: Capture, job: tuple[Any, ...],
+               index: int) -> tuple[str, FrameResult | None, CaptureError | None]:
     rules, gt, tolerance = job
     frame = cap.frames[index]
     try:
         return frame.frame_id, score_frame(cap, frame, rules, gt_dir=gt, boundary_tolerance=tolerance)[2], None
     except CaptureError as err:
-        return frame.frame_id, None, str(err)
+        return frame.frame_id, None, err
 
 
 def _scored_frames(capture: Capture, job: tuple[Any, ...],
-                   jobs: int) -> Iterator[tuple[str, FrameResult | None, str | None]]:
-    """(frame id, result or None, error or None) for every frame, in frame order."""
+                   jobs: int) -> Iterator[tuple[str, FrameResult | None, CaptureError | None]]:
+    """(frame id, result or None, its error or None) for every frame, in frame order."""
     if jobs == 1:
         warm_up()
         for i in range(len(capture.frames)):
@@ -345,11 +346,14 @@ def _scored_frames(capture: Capture, job: tuple[Any, ...],
 
 
 @contextlib.contextmanager
-def staged_output(out: Path, names: Iterable[str], *, overwrite: bool) -> Iterator[Path]:
+def staged_output(out: Path, names: Iterable[str], *, overwrite: bool,
+                  skipped: set[str] | None = None) -> Iterator[Path]:
     """Yield a staging folder inside ``out``; on success move every file into ``out``.
 
     A run that fails part-way leaves ``out`` as it was: no frame of it appears,
     and existing files are replaced only with ``overwrite`` and only at the end.
+    Names the block adds to ``skipped`` (the files of frames it skipped) are not moved,
+    and an existing file of that name is left as it was.
     """
     names = list(names)
     try:
@@ -365,7 +369,8 @@ def staged_output(out: Path, names: Iterable[str], *, overwrite: bool) -> Iterat
         staging.mkdir()
         yield staging
         for name in names:
-            (staging / name).replace(out / name)
+            if skipped is None or name not in skipped:
+                (staging / name).replace(out / name)
     except GbufError:
         raise  # a bad frame read inside the block (CaptureError is an OSError too) keeps its message
     except OSError as err:
@@ -384,24 +389,58 @@ def write_report(report: Report, path: Path, *, overwrite: bool = False) -> None
         raise OutputError(f"{path}: cannot write the report: {err.strerror or err}") from err
 
 
+class Written(list[Path]):
+    """The files a run wrote, in order; ``failed`` lists (frame id, error) of the frames it
+    skipped because they could not be read or decoded."""
+
+    def __init__(self, paths: Iterable[Path], failed: list[tuple[str, str]]) -> None:
+        super().__init__(paths)
+        self.failed = failed
+
+
+def _each_frame(frames: Iterable[FrameFiles], files: Callable[[FrameFiles], list[str]],
+                work: Callable[[FrameFiles], None], skipped: set[str], failed: list[tuple[str, str]],
+                fail_fast: bool, progress: Progress | None) -> None:
+    """Run ``work`` on every frame; a frame that fails with a CaptureError is logged, its
+    files are marked skipped and the run goes on, unless ``fail_fast``."""
+    for frame in frames:
+        try:
+            work(frame)
+        except CaptureError as err:
+            if fail_fast:
+                raise
+            log.warning("frame %s failed: %s", frame.frame_id, err)
+            failed.append((frame.frame_id, str(err)))
+            skipped.update(files(frame))
+        if progress:
+            progress(frame.frame_id)
+
+
 def decode_dir(path: str | Path, out: str | Path, *, profile: Profile,
                camera: Mapping[str, float] | None = None, overwrite: bool = False,
-               progress: Progress | None = None) -> list[Path]:
+               progress: Progress | None = None, fail_fast: bool = False) -> Written:
     """Decode every frame to ``<out>/<frame>.exr`` with canonical channel names.
 
     Scalars are stored under their names (``roughness``), colours as
     ``base_color.R/G/B``, vectors as ``normal.X/Y/Z``, integer channels as UINT
-    and the valid mask as a UINT channel ``valid``.
+    and the valid mask as a UINT channel ``valid``. A frame that cannot be read is
+    skipped and listed in the result's ``failed`` (``fail_fast``: raise at the first,
+    and write nothing).
     """
     cap = open_capture(path, profile, camera=camera)
     out = Path(out)
-    names = [f"{f.frame_id}.exr" for f in cap.frames]
-    with staged_output(out, names, overwrite=overwrite) as staging:
-        for frame in cap.frames:
-            write_exr(staging / f"{frame.frame_id}.exr", frame_to_exr_channels(cap.read(frame)))
-            if progress:
-                progress(frame.frame_id)
-    return [out / n for n in names]
+
+    def files(frame: FrameFiles) -> list[str]:
+        return [f"{frame.frame_id}.exr"]
+
+    names = [n for f in cap.frames for n in files(f)]
+    skipped: set[str] = set()
+    failed: list[tuple[str, str]] = []
+    with staged_output(out, names, overwrite=overwrite, skipped=skipped) as staging:
+        _each_frame(cap.frames, files,
+                    lambda frame: write_exr(staging / f"{frame.frame_id}.exr", frame_to_exr_channels(cap.read(frame))),
+                    skipped, failed, fail_fast, progress)
+    return Written([out / n for n in names if n not in skipped], failed)
 
 
 def frame_to_exr_channels(frame: Frame) -> dict[str, AnyArray]:
@@ -448,26 +487,35 @@ def classes_document(rules: RuleSet) -> dict[str, Any]:
 
 def segment_dir(path: str | Path, out: str | Path, *, profile: Profile, rules: RuleSet,
                 camera: Mapping[str, float] | None = None, overwrite: bool = False,
-                progress: Progress | None = None) -> list[Path]:
-    """Write ``<frame>.png`` (16-bit class ids), ``<frame>_preview.png`` and ``classes.json``."""
+                progress: Progress | None = None, fail_fast: bool = False) -> Written:
+    """Write ``<frame>.png`` (16-bit class ids), ``<frame>_preview.png`` and ``classes.json``.
+
+    A frame that cannot be read is skipped and listed in the result's ``failed``
+    (``fail_fast``: raise at the first, and write nothing)."""
     wanted = list(rules.channels)
     if "base_color" in profile.channels:
         wanted.append("base_color")
     cap = open_capture(path, profile, channels=wanted, camera=camera)
     out = Path(out)
-    names = [n for f in cap.frames for n in (f"{f.frame_id}.png", f"{f.frame_id}_preview.png")]
+
+    def files(frame: FrameFiles) -> list[str]:
+        return [f"{frame.frame_id}.png", f"{frame.frame_id}_preview.png"]
+
+    def work(frame: FrameFiles) -> None:
+        decoded = cap.read(frame)
+        label_map, _ = classify(decoded, rules)
+        write_image(staging / f"{frame.frame_id}.png", label_map.labels)
+        write_image(staging / f"{frame.frame_id}_preview.png", preview(decoded, label_map, rules))
+
+    names = [n for f in cap.frames for n in files(f)]
     names.append("classes.json")
-    with staged_output(out, names, overwrite=overwrite) as staging:
-        for frame in cap.frames:
-            decoded = cap.read(frame)
-            label_map, _ = classify(decoded, rules)
-            write_image(staging / f"{frame.frame_id}.png", label_map.labels)
-            write_image(staging / f"{frame.frame_id}_preview.png", preview(decoded, label_map, rules))
-            if progress:
-                progress(frame.frame_id)
+    skipped: set[str] = set()
+    failed: list[tuple[str, str]] = []
+    with staged_output(out, names, overwrite=overwrite, skipped=skipped) as staging:
+        _each_frame(cap.frames, files, work, skipped, failed, fail_fast, progress)
         write_bytes_atomic(staging / "classes.json",
                            (json.dumps(classes_document(rules), indent=2) + "\n").encode())
-    return [out / n for n in names]
+    return Written([out / n for n in names if n not in skipped], failed)
 
 
 def match_profile(path: str | Path) -> Profile:
@@ -558,6 +606,7 @@ def _stats(arr: AnyArray) -> dict[str, Any]:
 
 __all__ = [
     "Capture",
+    "Written",
     "bench_dir",
     "classes_document",
     "decode_dir",

@@ -80,6 +80,18 @@ junit_option = click.option("--junit", type=click.Path(dir_okay=False, path_type
 gt_dir_option = click.option("--gt-dir", type=click.Path(file_okay=False, path_type=Path),
                              help="Folder of label images <frame>.png holding class ids; overrides [ground_truth].")
 
+def exit_for_failed_frames(ctx: click.Context, failed: list[tuple[str, str]], total: int, done: str) -> None:
+    """Exit 5 (FRAMES_FAILED) naming how many frames were skipped, after the run wrote the rest."""
+    if failed:
+        import logging
+
+        from gbuftools.cli import ExitCode
+
+        logging.getLogger("gbuftools").error("%d of %d frame(s) failed (each named above); the others were %s",
+                                             len(failed), total, done)
+        ctx.exit(ExitCode.FRAMES_FAILED)
+
+
 fail_fast_option = click.option("--fail-fast", is_flag=True,
                                 help="Stop at the first frame that fails (exit 3) instead of reporting it "
                                      "and going on (exit 5 at the end).")

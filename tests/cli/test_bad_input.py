@@ -140,7 +140,7 @@ def zero_byte_target_in_decode(c: Case) -> Broken:
     # decode reads every target, GBufferC included (evaluate with these rules never opens it).
     path = c.cap / BROKEN / "GBufferC.png"
     path.write_bytes(b"")
-    return (["decode", str(c.cap), "-p", "unreal-gbuffer", "-o", str(c.tmp / "out")],
+    return (["decode", str(c.cap), "-p", "unreal-gbuffer", "--fail-fast", "-o", str(c.tmp / "out")],
             (str(path), "file is empty"))
 
 

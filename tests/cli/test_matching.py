@@ -71,6 +71,6 @@ def test_a_mobile_deferred_gbuffera_is_refused(tmp_path: Path) -> None:
     ch["R"], ch["G"] = ((octa * 0.5 + 0.5).astype(np.float16)).transpose(2, 0, 1)
     ch["B"] = np.full_like(ch["B"], 0.5)
     OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}, ch).write(str(path))
-    code, _, err = run("decode", str(capture), "-p", "unreal-gbuffer", "-o", str(tmp_path / "out"))
+    code, _, err = run("decode", str(capture), "-p", "unreal-gbuffer", "--fail-fast", "-o", str(tmp_path / "out"))
     assert code == 3
     assert "frame frame0012: channel normal" in err and "not unit length" in err and "mobile" in err

@@ -21,15 +21,28 @@ def run(*args: str) -> tuple[int, str]:
     return result.exit_code, result.stderr
 
 
-def test_a_failing_frame_leaves_no_output_behind(tmp_path: Path) -> None:
+def test_a_failing_frame_leaves_no_output_behind_with_fail_fast(tmp_path: Path) -> None:
     capture = tmp_path / "cap"
     shutil.copytree(GBUFFER, capture)
     (capture / "frame0024" / "GBufferB.png").write_bytes(b"")
     for command in (["decode"], ["segment", "-r", str(RULES)]):
         out = tmp_path / command[0]
-        code, err = run(command[0], str(capture), "-p", "unreal-gbuffer", *command[1:], "-o", str(out))
+        code, err = run(command[0], str(capture), "-p", "unreal-gbuffer", *command[1:], "--fail-fast", "-o", str(out))
         assert code == 3 and "GBufferB.png" in err
         assert list(out.iterdir()) == [], list(out.iterdir())
+
+
+def test_a_failing_frame_is_skipped_and_the_others_written(tmp_path: Path) -> None:
+    capture = tmp_path / "cap"
+    shutil.copytree(GBUFFER, capture)
+    (capture / "frame0012" / "GBufferB.png").write_bytes(b"")
+    for command, expected in ((["decode"], ["frame0000.exr", "frame0024.exr"]),
+                              (["segment", "-r", str(RULES)], ["classes.json", "frame0000.png", "frame0000_preview.png",
+                                                               "frame0024.png", "frame0024_preview.png"])):
+        out = tmp_path / command[0]
+        code, err = run(command[0], str(capture), "-p", "unreal-gbuffer", *command[1:], "-o", str(out))
+        assert code == 5 and "frame0012" in err and "GBufferB.png" in err and "1 of 3 frame(s) failed" in err
+        assert sorted(p.name for p in out.iterdir()) == expected
 
 
 def test_evaluate_report_is_not_replaced_without_overwrite(tmp_path: Path) -> None:

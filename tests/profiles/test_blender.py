@@ -12,6 +12,7 @@ Tolerances per channel (Blender stores floats; nothing is quantised):
 
 from __future__ import annotations
 
+import re
 import tomllib
 from collections.abc import Callable
 from pathlib import Path
@@ -189,9 +190,14 @@ def test_an_eevee_render_without_index_passes_decodes_the_rest_and_says_why(tmp_
     assert "stencil" not in frame.channels
     assert "object_id" in frame.channels
     assert "has no channel 'IndexOB.X' / 'Object Index.X'" in frame.meta.absent["stencil"]
-    with pytest.raises(ChannelMissingError, match=r"stencil not decoded by profile blender; stencil: "
-                                                  r".* has no channel 'IndexOB.X' / 'Object Index.X'"):
-        evaluate_dir(tmp_path / "cap", profile=crypto, rules=load_rules(EXAMPLE_RULES / "cross_engine.toml"))
+    message = r"stencil not decoded by profile blender; stencil: .* has no channel 'IndexOB.X' / 'Object Index.X'"
+    rules = load_rules(EXAMPLE_RULES / "cross_engine.toml")
+    with pytest.raises(ChannelMissingError, match=message):
+        evaluate_dir(tmp_path / "cap", profile=crypto, rules=rules, fail_fast=True)
+    # Without fail_fast the frame is reported as failed, with the same reason.
+    report = evaluate_dir(tmp_path / "cap", profile=crypto, rules=rules)
+    assert not report.frames and report.failed[0][0] == "0001"
+    assert re.search(message, report.failed[0][1])
     pass_index = load_profile("blender", options={"ids": "pass_index"})
     frame = next(iter(open_capture(tmp_path / "cap", pass_index)))
     assert "EEVEE writes no Object Index pass" in frame.meta.absent["object_id"]
