@@ -252,7 +252,8 @@ def evaluate_dir(path: str | Path, *, profile: Profile | str, rules: RuleSet, gt
     cap = open_capture(path, profile, channels=rules_channels(rules, gt_dir=gt), camera=camera)
     results = []
     failed = []
-    for frame_id, result, error in _scored_frames(cap, (rules, gt, boundary_tolerance), resolve_jobs(jobs, cap)):
+    job = ("score", rules, gt, boundary_tolerance)
+    for frame_id, result, error in _frames_done(cap, job, resolve_jobs(jobs, cap)):
         if result is not None:
             results.append(result)
         else:
@@ -305,27 +306,40 @@ def _worker_init(capture: Capture, job: tuple[Any, ...], threads: int) -> None:
     _WORKER["capture"], _WORKER["job"] = capture, job
 
 
-def _worker_score(index: int) -> tuple[str, FrameResult | None, CaptureError | None]:
-    return _score_one(_WORKER["capture"], _WORKER["job"], index)
+def _worker_task(index: int) -> tuple[str, Any, CaptureError | None]:
+    return _frame_task(_WORKER["capture"], _WORKER["job"], index)
 
 
-def _score_one(cap: Capture, job: tuple[Any, ...],
-               index: int) -> tuple[str, FrameResult | None, CaptureError | None]:
-    rules, gt, tolerance = job
+def _frame_task(cap: Capture, job: tuple[Any, ...], index: int) -> tuple[str, Any, CaptureError | None]:
+    """One frame of a job: ("score", rules, gt_dir, tolerance) returns its FrameResult;
+    ("decode", staging) and ("segment", staging, rules) write its files into the staging
+    folder (on the output's file system, so a worker writes them where the run moves them)."""
+    kind, *args = job
     frame = cap.frames[index]
     try:
-        return frame.frame_id, score_frame(cap, frame, rules, gt_dir=gt, boundary_tolerance=tolerance)[2], None
+        if kind == "score":
+            rules, gt, tolerance = args
+            return frame.frame_id, score_frame(cap, frame, rules, gt_dir=gt, boundary_tolerance=tolerance)[2], None
+        if kind == "decode":
+            write_exr(args[0] / f"{frame.frame_id}.exr", frame_to_exr_channels(cap.read(frame)))
+        else:
+            staging, rules = args
+            decoded = cap.read(frame)
+            label_map, _ = classify(decoded, rules)
+            write_image(staging / f"{frame.frame_id}.png", label_map.labels)
+            write_image(staging / f"{frame.frame_id}_preview.png", preview(decoded, label_map, rules))
+        return frame.frame_id, True, None
     except CaptureError as err:
         return frame.frame_id, None, err
 
 
-def _scored_frames(capture: Capture, job: tuple[Any, ...],
-                   jobs: int) -> Iterator[tuple[str, FrameResult | None, CaptureError | None]]:
+def _frames_done(capture: Capture, job: tuple[Any, ...],
+                 jobs: int) -> Iterator[tuple[str, Any, CaptureError | None]]:
     """(frame id, result or None, its error or None) for every frame, in frame order."""
     if jobs == 1:
         warm_up()
         for i in range(len(capture.frames)):
-            yield _score_one(capture, job, i)
+            yield _frame_task(capture, job, i)
         return
     import concurrent.futures
     import multiprocessing
@@ -337,7 +351,7 @@ def _scored_frames(capture: Capture, job: tuple[Any, ...],
             max_workers=jobs, mp_context=multiprocessing.get_context("spawn"),
             initializer=_worker_init, initargs=(capture, job, threads)) as pool:
         try:
-            yield from pool.map(_worker_score, range(len(capture.frames)))
+            yield from pool.map(_worker_task, range(len(capture.frames)))
         except concurrent.futures.process.BrokenProcessPool as err:
             raise CaptureError(f"{capture.path}: a worker process died ({err}); rerun with --jobs 1 to see "
                                "the frame that kills it") from err
@@ -398,27 +412,27 @@ class Written(list[Path]):
         self.failed = failed
 
 
-def _each_frame(frames: Iterable[FrameFiles], files: Callable[[FrameFiles], list[str]],
-                work: Callable[[FrameFiles], None], skipped: set[str], failed: list[tuple[str, str]],
-                fail_fast: bool, progress: Progress | None) -> None:
-    """Run ``work`` on every frame; a frame that fails with a CaptureError is logged, its
-    files are marked skipped and the run goes on, unless ``fail_fast``."""
-    for frame in frames:
-        try:
-            work(frame)
-        except CaptureError as err:
+def _write_frames(cap: Capture, job: tuple[Any, ...], jobs: int | None, files: Callable[[FrameFiles], list[str]],
+                  skipped: set[str], failed: list[tuple[str, str]], fail_fast: bool,
+                  progress: Progress | None) -> None:
+    """Write every frame's files (in ``jobs`` processes); a frame that fails with a
+    CaptureError is logged, its files are marked skipped and the run goes on, unless
+    ``fail_fast``."""
+    by_id = {f.frame_id: f for f in cap.frames}
+    for frame_id, _, error in _frames_done(cap, job, resolve_jobs(jobs, cap)):
+        if error is not None:
             if fail_fast:
-                raise
-            log.warning("frame %s failed: %s", frame.frame_id, err)
-            failed.append((frame.frame_id, str(err)))
-            skipped.update(files(frame))
+                raise error
+            log.warning("frame %s failed: %s", frame_id, error)
+            failed.append((frame_id, str(error)))
+            skipped.update(files(by_id[frame_id]))
         if progress:
-            progress(frame.frame_id)
+            progress(frame_id)
 
 
 def decode_dir(path: str | Path, out: str | Path, *, profile: Profile,
                camera: Mapping[str, float] | None = None, overwrite: bool = False,
-               progress: Progress | None = None, fail_fast: bool = False) -> Written:
+               progress: Progress | None = None, fail_fast: bool = False, jobs: int | None = 1) -> Written:
     """Decode every frame to ``<out>/<frame>.exr`` with canonical channel names.
 
     Scalars are stored under their names (``roughness``), colours as
@@ -437,9 +451,7 @@ def decode_dir(path: str | Path, out: str | Path, *, profile: Profile,
     skipped: set[str] = set()
     failed: list[tuple[str, str]] = []
     with staged_output(out, names, overwrite=overwrite, skipped=skipped) as staging:
-        _each_frame(cap.frames, files,
-                    lambda frame: write_exr(staging / f"{frame.frame_id}.exr", frame_to_exr_channels(cap.read(frame))),
-                    skipped, failed, fail_fast, progress)
+        _write_frames(cap, ("decode", staging), jobs, files, skipped, failed, fail_fast, progress)
     return Written([out / n for n in names if n not in skipped], failed)
 
 
@@ -487,7 +499,7 @@ def classes_document(rules: RuleSet) -> dict[str, Any]:
 
 def segment_dir(path: str | Path, out: str | Path, *, profile: Profile, rules: RuleSet,
                 camera: Mapping[str, float] | None = None, overwrite: bool = False,
-                progress: Progress | None = None, fail_fast: bool = False) -> Written:
+                progress: Progress | None = None, fail_fast: bool = False, jobs: int | None = 1) -> Written:
     """Write ``<frame>.png`` (16-bit class ids), ``<frame>_preview.png`` and ``classes.json``.
 
     A frame that cannot be read is skipped and listed in the result's ``failed``
@@ -501,18 +513,12 @@ def segment_dir(path: str | Path, out: str | Path, *, profile: Profile, rules: R
     def files(frame: FrameFiles) -> list[str]:
         return [f"{frame.frame_id}.png", f"{frame.frame_id}_preview.png"]
 
-    def work(frame: FrameFiles) -> None:
-        decoded = cap.read(frame)
-        label_map, _ = classify(decoded, rules)
-        write_image(staging / f"{frame.frame_id}.png", label_map.labels)
-        write_image(staging / f"{frame.frame_id}_preview.png", preview(decoded, label_map, rules))
-
     names = [n for f in cap.frames for n in files(f)]
     names.append("classes.json")
     skipped: set[str] = set()
     failed: list[tuple[str, str]] = []
     with staged_output(out, names, overwrite=overwrite, skipped=skipped) as staging:
-        _each_frame(cap.frames, files, work, skipped, failed, fail_fast, progress)
+        _write_frames(cap, ("segment", staging, rules), jobs, files, skipped, failed, fail_fast, progress)
         write_bytes_atomic(staging / "classes.json",
                            (json.dumps(classes_document(rules), indent=2) + "\n").encode())
     return Written([out / n for n in names if n not in skipped], failed)

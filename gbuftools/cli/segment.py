@@ -13,6 +13,7 @@ from gbuftools.cli._options import (
     capture_argument,
     exit_for_failed_frames,
     fail_fast_option,
+    jobs_option,
     overwrite_option,
     profile_option,
     resolve_profile,
@@ -33,15 +34,16 @@ log = logging.getLogger("gbuftools")
 @click.option("-o", "--output", required=True, type=click.Path(file_okay=False, path_type=Path),
               help="Folder for <frame>.png, <frame>_preview.png and classes.json.")
 @fail_fast_option
+@jobs_option
 @overwrite_option
 @click.pass_context
 def command(ctx: click.Context, capture: Path, profile: str, options: tuple[str, ...], rules_path: Path,
-            camera: tuple[str, ...], output: Path, fail_fast: bool, overwrite: bool) -> None:
+            camera: tuple[str, ...], output: Path, fail_fast: bool, jobs: int | None, overwrite: bool) -> None:
     """Label every frame by the rules' boxes. A frame that cannot be read is skipped and
     named, and the command exits 5 after writing the others (--fail-fast: exit 3, nothing written)."""
     prof, rules = resolve_profile(profile, options), load_rules(rules_path)
     with frame_bar("segmented", frames_in(capture, prof, channels=rules.channels)) as progress:
         written = segment_dir(capture, output, profile=prof, rules=rules, camera=camera_values(camera),
-                              overwrite=overwrite, progress=progress, fail_fast=fail_fast)
+                              overwrite=overwrite, progress=progress, fail_fast=fail_fast, jobs=jobs)
     log.info("wrote %d file(s) to %s", len(written), output)
     exit_for_failed_frames(ctx, written.failed, (len(written) - 1) // 2 + len(written.failed), "segmented")

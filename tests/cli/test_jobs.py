@@ -66,3 +66,20 @@ def test_default_jobs_and_threads_per_worker(monkeypatch: pytest.MonkeyPatch) ->
     monkeypatch.setenv("GBUFTOOLS_IO_THREADS", "99")
     _worker_init(cap, (load_rules(RULES), None, None), 1)
     assert os.environ["NUMBA_NUM_THREADS"] == "1" and os.environ["GBUFTOOLS_IO_THREADS"] == "1"
+
+
+@pytest.mark.parametrize("command", [["decode"], ["segment", "-r", str(RULES)]], ids=["decode", "segment"])
+def test_written_files_are_byte_identical_at_any_jobs(command: list[str], tmp_path: Path) -> None:
+    capture = tmp_path / "cap"
+    shutil.copytree(GBUFFER, capture)
+    broken = capture / "frame0012" / "GBufferB.png"
+    broken.write_bytes(broken.read_bytes()[:100])
+    contents = []
+    for jobs in ("1", "2"):
+        out = tmp_path / f"out{jobs}"
+        result = CliRunner().invoke(cli, [command[0], str(capture), "-p", "unreal-gbuffer", *command[1:],
+                                          "--jobs", jobs, "-o", str(out)])
+        assert result.exit_code == 5 and "frame0012" in result.stderr, result.stderr
+        contents.append({p.name: p.read_bytes() for p in sorted(out.iterdir())})
+    assert contents[0] == contents[1] and contents[0]
+    assert not any(name.startswith("frame0012") for name in contents[0])
