@@ -103,7 +103,10 @@ class Report:
                           "labels": list(self.class_names), "counts": total.counts.tolist()},
             "frames": [{"frame": f.frame, **self._frame_summary(f.confusion, f.boundary if boundary else None),
                         "timing": f.timing} for f in self.frames],
-            "timing": {"seconds_per_frame": self.timing(), "frames": len(self.frames)},
+            "timing": {"seconds_per_frame": self.timing(), "frames": len(self.frames),
+                       # Stage time per frame summed: the throughput the paper quotes (0.067 s per
+                       # frame), measured here in the same run as the scores.
+                       "frames_per_second": (1.0 / sum(self.timing().values())) if self.frames else None},
             "failed_frames": [{"frame": f, "error": e} for f, e in self.failed],
         })
         if boundary is not None:

@@ -128,7 +128,8 @@ def report(r: Report) -> None:
     t = doc["timing"]["seconds_per_frame"]
     click.echo(f"\n{len(doc['frames'])} frame(s), {s['pixels']} pixels scored, {s['ignored_pixels']} ignored; "
                f"seconds per frame: read {_fmt(t['read'])}, decode {_fmt(t['decode'])}, "
-               f"classify+score {_fmt(t['classify_score'])}")
+               f"classify+score {_fmt(t['classify_score'])}"
+               + (f"; {doc['timing']['frames_per_second']:.1f} frames/s" if doc["timing"]["frames_per_second"] else ""))
     if doc["failed_frames"]:
         click.echo(f"{len(doc['failed_frames'])} frame(s) failed and are not in the scores:")
         for f in doc["failed_frames"]:

@@ -212,7 +212,7 @@ def test_report_json_keys_are_stable() -> None:
     assert doc["frames"][1]["pixel_accuracy"] == pytest.approx(3 / 4)
     assert doc["frames"][1]["classes"]["b"]["recall"] == 0.0
     assert doc["timing"] == {"seconds_per_frame": {"read": 0.5, "decode": 0.5, "classify_score": 0.25},
-                             "frames": 2}
+                             "frames": 2, "frames_per_second": pytest.approx(1 / 1.25)}
     assert doc["confusion"]["rows"] == "truth"
     assert doc["confusion"]["columns"] == "prediction"
     assert doc["confusion"]["labels"] == list(RNAMES)
