@@ -242,18 +242,22 @@ def _lut_block(codes: tuple[NDArray[np.uint16], ...], luts: NDArray[np.uint64], 
     for c in range(len(codes)):
         row = codes[c][s:e]
         table = luts[c]
-        for j in range(m):
-            mask[j] &= table[row[j]]
         if check:
+            # One loop for both lookups: the code is loaded once for its box word and its mark.
             marks = flags[c]
             anywhere = 0
             on_valid = 0
             for j in range(m):
-                f = marks[row[j]]
+                k = row[j]
+                mask[j] &= table[k]
+                f = marks[k]
                 anywhere += f & 1
                 on_valid += (f >> 1) & valid_blk[j]
             flagged[c, 0] += anywhere
             flagged[c, 1] += on_valid
+        else:
+            for j in range(m):
+                mask[j] &= table[row[j]]
     for j in range(m):
         w = np.uint64(mask[j])
         low = w & (~w + np.uint64(1))
