@@ -195,16 +195,16 @@ def ignore_in_eval(truth: IndexArray, rules: RuleSet) -> IndexArray:
 
 # Box tables by rules digest and the code tables they were built from (kept alive here, so
 # their ids stay theirs); a run reuses one entry for every frame.
-_LUT_CACHE: dict[tuple[object, ...], tuple[tuple[AnyArray, ...], AnyArray, AnyArray | None]] = {}
+_LUT_CACHE: dict[tuple[object, ...], tuple[tuple[AnyArray, ...], AnyArray, int | None]] = {}
 _LUT_CACHE_SIZE = 32
 
 
 def _code_inputs(frame: Frame, rules: RuleSet, refs: tuple[str, ...], lo: AnyArray,
-                 hi: AnyArray) -> tuple[tuple[AnyArray, ...], AnyArray, AnyArray | None, list[Coded]] | None:
-    """The stored codes of every channel the boxes read, their box tables and flag tables
-    (None when no code of any is marked), and the coded channels; or None when the float
-    path must be used: a ref that is not a coded scalar channel, more boxes than a table
-    word holds, or overlap checking (which the table kernel does not do)."""
+                 hi: AnyArray) -> tuple[tuple[AnyArray, ...], AnyArray, int | None, list[Coded]] | None:
+    """The stored codes of every channel the boxes read, their box tables, the table bit that
+    marks codes to check (None when no code of any is marked), and the coded channels; or
+    None when the float path must be used: a ref that is not a coded scalar channel, more
+    boxes than a table word holds, or overlap checking (which the table kernel does not do)."""
     from gbuftools.kernels import LUT_SIZE, MAX_LUT_BOXES, build_luts, narrow_luts
 
     if rules.on_overlap == "error" or not refs or lo.shape[0] > MAX_LUT_BOXES:
@@ -228,13 +228,18 @@ def _code_inputs(frame: Frame, rules: RuleSet, refs: tuple[str, ...], lo: AnyArr
             values.append(v)
         if len(_LUT_CACHE) >= _LUT_CACHE_SIZE:
             _LUT_CACHE.pop(next(iter(_LUT_CACHE)))
-        flags = None
-        if any(c.flags is not None for c in coded):
-            flags = np.zeros((len(coded), LUT_SIZE), np.uint8)
+        luts = build_luts(lo, hi, values)
+        flag_bit = None
+        if any(c.flags is not None for c in coded) and lo.shape[0] < MAX_LUT_BOXES:
+            # Codes the decoder must look at carry the bit above the boxes, so the kernel finds
+            # them in its one pass; the full per-channel check runs only if one occurs.
+            flag_bit = lo.shape[0]
             for i, c in enumerate(coded):
                 if c.flags is not None:
-                    flags[i, :c.flags.shape[0]] = c.flags
-        hit = _LUT_CACHE[key] = (tables, narrow_luts(build_luts(lo, hi, values), lo.shape[0]), flags)
+                    marked = np.zeros(LUT_SIZE, bool)
+                    marked[:c.flags.shape[0]] = c.flags != 0
+                    luts[i] |= marked.astype(np.uint64) << np.uint64(flag_bit)
+        hit = _LUT_CACHE[key] = (tables, narrow_luts(luts, lo.shape[0] + (flag_bit is not None)), flag_bit)
     codes = tuple(c.codes for c in coded)
     if len({c.dtype for c in codes}) > 1:
         codes = tuple(c.astype(np.uint16) for c in codes)
@@ -289,13 +294,14 @@ def classify(frame: Frame, rules: RuleSet, *, truth: IndexArray | CodedTruth | N
         result = classify_planes_lut(from_codes[0], from_codes[1], frame.valid, compiled.box_class,
                                      compiled.class_ids, None if coded_gt else truth,
                                      gt_codes=truth.codes if coded_gt else None,
-                                     gt_table=truth.table if coded_gt else None, flags=from_codes[2],
+                                     gt_table=truth.table if coded_gt else None, flag_bit=from_codes[2],
                                      n_threads=n_threads)
-        if result.flagged is not None:
-            # The codes were checked in the same pass: a marked one gets the decoder's error.
-            for c, (refused, breaking) in zip(from_codes[3], result.flagged, strict=True):
-                if refused or breaking:
-                    c.verify(frame.valid)
+        if result.flagged or (from_codes[2] is None and any(c.flags is not None for c in from_codes[3])):
+            # A marked code occurred (or, with 64 boxes, no bit was left to mark them): each
+            # channel's exact check, which raises the decoder's error if there is one (a NaN
+            # on a pixel that is not valid is allowed).
+            for c in from_codes[3]:
+                c.verify(frame.valid)
     else:
         if isinstance(truth, CodedTruth):
             truth = truth.indices()

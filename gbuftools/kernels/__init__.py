@@ -55,16 +55,16 @@ class ClassifyResult:
     ignored : int or None
         Pixels whose truth index is -1, which ``confusion`` leaves out. None when no
         ``gt`` was given.
-    flagged : ndarray of int64, shape (C, 2), or None
-        Per channel, the pixels whose code carries flag bit 0 and (on valid pixels)
-        bit 1, when :func:`classify_planes_lut` was given ``flags``.
+    flagged : int or None
+        Pixels where some channel's code carries :func:`classify_planes_lut`'s
+        ``flag_bit``; None without one.
     """
 
     labels: NDArray[np.uint16]
     confusion: NDArray[np.int64] | None
     overlap: NDArray[np.int64] | None
     ignored: int | None = None
-    flagged: NDArray[np.int64] | None = None
+    flagged: int | None = None
 
 
 def _check_array(
@@ -512,7 +512,7 @@ def classify_planes_lut(
     *,
     gt_codes: NDArray[Any] | None = None,
     gt_table: NDArray[np.int32] | None = None,
-    flags: NDArray[np.uint8] | None = None,
+    flag_bit: int | None = None,
     n_threads: int | None = None,
 ) -> ClassifyResult:
     """:func:`classify_confusion_lut` over one code array per channel instead of a stacked one.
@@ -521,9 +521,9 @@ def classify_planes_lut(
     (the stored codes as the reader returned them); no (C, H, W) copy is made.
     Instead of ``gt``, truth may be given as ``gt_codes`` (uint8/uint16 (H, W), the
     stored codes of an id channel) and ``gt_table`` (int32, the class index of every
-    code, -1 = ignored), looked up inside the kernel. With ``flags`` (uint8 (C, 65536):
-    bit 0 marks codes to count anywhere, bit 1 codes to count on valid pixels), the
-    result's ``flagged`` (C, 2) holds those counts per channel, from the same pass.
+    code, -1 = ignored), looked up inside the kernel. ``flag_bit`` names a bit of the table
+    words that marks codes rather than a box (above the boxes); the result's ``flagged``
+    counts the pixels where any channel's code carries it, from the same pass.
     """
     if not isinstance(codes, tuple) or not codes:
         raise TypeError("codes: expected a non-empty tuple of (H, W) code arrays")
@@ -549,9 +549,9 @@ def classify_planes_lut(
     gt = _check_gt(gt, shape, n_classes)
     if gt_codes is not None or gt_table is not None:
         gt_codes, gt_table = _check_coded_gt(gt, gt_codes, gt_table, shape, n_classes)
-    if flags is not None:
-        flags = _check_array("flags", flags, np.uint8, 2, f"(C, {LUT_SIZE})")
-        _check_shape("flags", flags, (len(codes), LUT_SIZE), f"one {LUT_SIZE}-entry table per channel")
+    if flag_bit is not None and not box_class.shape[0] <= flag_bit < luts.dtype.itemsize * 8:
+        raise ValueError(f"flag_bit: expected a bit above the {box_class.shape[0]} boxes of {luts.dtype} words, "
+                         f"found {flag_bit}")
     n_pixels = height * width
     # Read-only views throughout: the kernel is compiled per argument type, and writable
     # and read-only arrays are different types to numba (a mixed tuple would not even be
@@ -563,7 +563,7 @@ def classify_planes_lut(
                                        _thread_count(n_threads),
                                        None if gt_codes is None else _readonly(gt_codes.reshape(n_pixels)),
                                        None if gt_table is None else _readonly(gt_table),
-                                       None if flags is None else _readonly(flags))
+                                       flag_bit)
     return ClassifyResult(labels=labels.reshape(height, width), confusion=confusion, overlap=None,
                           ignored=ignored, flagged=flagged)
 

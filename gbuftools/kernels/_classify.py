@@ -228,36 +228,40 @@ for _i in range(64):
 @njit(**NJIT)
 def _lut_block(codes: tuple[NDArray[np.uint16], ...], luts: NDArray[np.uint64], full: np.uint64,
                valid_blk: NDArray[np.bool_], box_class: NDArray[np.int32], s: int, e: int,
-               mask: NDArray[np.uint64], pred: NDArray[np.int32], flags: NDArray[np.uint8],
-               flagged: NDArray[np.int64], check: bool) -> None:
+               mask: NDArray[np.uint64], pred: NDArray[np.int32], marks: NDArray[np.uint64],
+               flag_word: np.uint64, flagged: NDArray[np.int64]) -> None:
     """pred[:e - s] = the class index of pixels s..e: the lowest set bit of the AND of
     their table words (first box wins), 0 where none is set or the pixel is not valid.
-    With ``check``, ``flagged[c]`` also counts channel c's codes marked in ``flags[c]``
-    (bit 0 anywhere, bit 1 on valid pixels), in the same pass over the codes."""
+    When ``flag_word`` is not 0 (one spare bit of the table words, set for codes the
+    decoder must look at), ``flagged[0]`` also counts the pixels where any channel's code
+    carries it: the OR of the same words the AND reads, so no extra load."""
     m = e - s
     empty = full ^ full
     for j in range(m):
         mask[j] = full if valid_blk[j] else empty
     # A homogeneous tuple is indexed at run time, so one loop serves any count.
+    check = flag_word != empty
+    if check:
+        for j in range(m):
+            marks[j] = empty
     for c in range(len(codes)):
         row = codes[c][s:e]
         table = luts[c]
         if check:
-            # One loop for both lookups: the code is loaded once for its box word and its mark.
-            marks = flags[c]
-            anywhere = 0
-            on_valid = 0
             for j in range(m):
-                k = row[j]
-                mask[j] &= table[k]
-                f = marks[k]
-                anywhere += f & 1
-                on_valid += (f >> 1) & valid_blk[j]
-            flagged[c, 0] += anywhere
-            flagged[c, 1] += on_valid
+                w = table[row[j]]
+                mask[j] &= w
+                marks[j] |= w
         else:
             for j in range(m):
                 mask[j] &= table[row[j]]
+    if check:
+        keep = ~flag_word
+        n = 0
+        for j in range(m):
+            n += (marks[j] & flag_word) != empty
+            mask[j] &= keep  # the spare bit is no box
+        flagged[0] += n
     for j in range(m):
         w = np.uint64(mask[j])
         low = w & (~w + np.uint64(1))
@@ -278,7 +282,7 @@ def lut_planes_kernel(
     gt_table: NDArray[np.int32],
     labels: NDArray[np.uint16],
     conf_parts: NDArray[np.int64],
-    flags: NDArray[np.uint8],
+    flag_word: np.uint64,
     flag_parts: NDArray[np.int64],
     n_chunks: int,
     score: bool,
@@ -293,15 +297,15 @@ def lut_planes_kernel(
     table to keep in cache), ``full`` its all-ones word. Truth is ``gt`` (class indices)
     or, when ``gt`` is empty and ``gt_codes`` is not, ``gt_table[gt_codes]``: the stored
     codes of an id channel and the class of every code, so no index array is made.
-    When ``flags`` is not empty, chunk t counts each channel's marked codes into
-    ``flag_parts[t]`` (see :func:`_lut_block`). Compiled on first use for each channel
-    count, code type and word type, then cached."""
+    With a ``flag_word`` (a spare bit of the table words), chunk t counts into
+    ``flag_parts[t, 0]`` the pixels where a channel's code carries it (see
+    :func:`_lut_block`). Compiled on first use for each channel count, code type and word
+    type, then cached."""
     n = labels.shape[0]
     n_classes = class_ids.shape[0]
     ignored_cell = n_classes * n_classes
     step = (n + n_chunks - 1) // n_chunks
     by_code = gt.shape[0] == 0 and gt_codes.shape[0] > 0
-    check = flags.shape[0] > 0
     for t in prange(n_chunks):
         start = min(t * step, n)
         stop = min(start + step, n)
@@ -310,9 +314,11 @@ def lut_planes_kernel(
         pred = np.empty(_BLOCK, np.int32)
         slot = np.empty(_BLOCK, np.int64)
         truth = np.empty(_BLOCK, np.int32)
+        marks = np.empty(_BLOCK, luts.dtype)
         for s in range(start, stop, _BLOCK):
             e = min(s + _BLOCK, stop)
-            _lut_block(codes, luts, full, valid[s:e], box_class, s, e, mask, pred, flags, flag_parts[t], check)
+            _lut_block(codes, luts, full, valid[s:e], box_class, s, e, mask, pred, marks, flag_word,
+                       flag_parts[t])
             if by_code:
                 gc = gt_codes[s:e]
                 for j in range(e - s):
@@ -333,10 +339,10 @@ def run_lut_planes(
     n_chunks: int,
     gt_codes: NDArray[np.uint8] | None = None,
     gt_table: NDArray[np.int32] | None = None,
-    flags: NDArray[np.uint8] | None = None,
-) -> tuple[NDArray[np.uint16], NDArray[np.int64] | None, int | None, NDArray[np.int64] | None]:
+    flag_bit: int | None = None,
+) -> tuple[NDArray[np.uint16], NDArray[np.int64] | None, int | None, int | None]:
     """Run :func:`lut_planes_kernel`; return flat labels, the summed matrix, the ignored count
-    and, with ``flags``, the marked-code counts per channel (C, 2)."""
+    and, with ``flag_bit``, the count of pixels whose codes carry that bit in some channel."""
     n_classes = class_ids.shape[0]
     score = gt is not None or gt_codes is not None
     labels = np.empty(valid.shape[0], np.uint16)
@@ -346,14 +352,12 @@ def run_lut_planes(
     if gt_codes is None:
         gt_codes, gt_table = _readonly_empty(np.uint8), _readonly_empty(np.int32)
     full = luts.dtype.type(np.iinfo(luts.dtype).max)
-    flag_parts = np.zeros((n_chunks, len(codes) if flags is not None else 0, 2), np.int64)
-    if flags is None:
-        flags = np.empty((0, luts.shape[1]), np.uint8)
-        flags.flags.writeable = False
+    flag_word = luts.dtype.type(0 if flag_bit is None else 1 << flag_bit)
+    flag_parts = np.zeros((n_chunks, 1), np.int64)
     with threads(n_chunks):
         lut_planes_kernel(codes, luts, full, valid, box_class, class_ids, gt, gt_codes, gt_table, labels,
-                          conf_parts, flags, flag_parts, n_chunks, score)
-    flagged = flag_parts.sum(axis=0) if flag_parts.shape[1] else None
+                          conf_parts, flag_word, flag_parts, n_chunks, score)
+    flagged = None if flag_bit is None else int(flag_parts.sum())
     if not score:
         return labels, None, None, flagged
     return labels, _sum_confusion(conf_parts, n_classes), _ignored(conf_parts, n_classes), flagged

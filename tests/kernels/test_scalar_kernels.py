@@ -166,3 +166,28 @@ def test_narrow_tables_give_the_same_labels(n_boxes: int) -> None:
     with pytest.raises(ValueError, match="hold at most"):
         kernels.classify_planes_lut(codes, narrow, args[0], np.ones(narrow.dtype.itemsize * 8 + 1, np.int32),
                                     *args[2:])
+
+
+@pytest.mark.parametrize("n_boxes", [1, 7, 8, 31, 63])
+@pytest.mark.parametrize("threads", [1, 2])
+def test_a_spare_table_bit_counts_marked_codes_and_is_no_box(n_boxes: int, threads: int) -> None:
+    rng = np.random.default_rng(n_boxes)
+    h, w = 29, 31
+    codes = tuple(rng.integers(0, 65536, (h, w)).astype(np.uint16) for _ in range(3))
+    values = [rng.random(65536).astype(np.float32) for _ in range(3)]
+    lo = rng.random((n_boxes, 3)).astype(np.float32) * 0.5
+    hi = lo + 0.5
+    luts = kernels.build_luts(lo, hi, values)
+    marked = [rng.random(65536) < 0.01 for _ in range(3)]
+    with_bit = luts.copy()
+    for c in range(3):
+        with_bit[c] |= marked[c].astype(np.uint64) << np.uint64(n_boxes)
+    box_class = rng.integers(1, 4, n_boxes).astype(np.int32)
+    args = (rng.random((h, w)) < 0.8, box_class, np.arange(4, dtype=np.uint16), None)
+    plain = kernels.classify_planes_lut(codes, kernels.narrow_luts(luts, n_boxes), *args, n_threads=threads)
+    flagged = kernels.classify_planes_lut(codes, kernels.narrow_luts(with_bit, n_boxes + 1), *args,
+                                          flag_bit=n_boxes, n_threads=threads)
+    assert np.array_equal(plain.labels, flagged.labels)
+    assert flagged.flagged == int(np.logical_or.reduce([marked[c][codes[c]] for c in range(3)]).sum()) > 0
+    with pytest.raises(ValueError, match="flag_bit"):
+        kernels.classify_planes_lut(codes, kernels.narrow_luts(luts, n_boxes), *args, flag_bit=n_boxes - 1)
