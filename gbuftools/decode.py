@@ -299,11 +299,14 @@ def _names(spec: ChannelSpec, raw: RawTarget) -> tuple[dict[str, int] | None, st
 
 
 def _valid_mask(profile: Profile, channels: Mapping[str, AnyArray], coded: Mapping[str, Coded],
-                shape: tuple[int, int]) -> BoolArray:
-    """Pixels with material data. A coded channel's test is evaluated once per code and
-    applied through its codes, so its values are never made for it."""
+                shape: tuple[int, int]) -> tuple[BoolArray, set[str]]:
+    """Pixels with material data, and the coded channels among those that define them in
+    which a marked code (one to check) occurs. A coded channel's test is evaluated once per
+    code and applied through its codes, so its values are never made for it; its marks are
+    counted in the same pass."""
     from gbuftools.kernels import and_keep
 
+    marked: set[str] = set()
     valid = np.ones(shape, dtype=bool)
     for names, test in ((profile.valid_finite, np.isfinite), (profile.valid_nonzero, lambda v: v != 0)):
         for name in names:
@@ -315,8 +318,9 @@ def _valid_mask(profile: Profile, channels: Mapping[str, AnyArray], coded: Mappi
                 with np.errstate(invalid="ignore"):
                     keep = np.ones(table.shape, bool) if table.dtype.kind == "u" and test is np.isfinite \
                         else np.asarray(test(table), bool)
-                and_keep(valid, c.codes, keep)
-    return valid
+                if and_keep(valid, c.codes, keep, c.flags):
+                    marked.add(name)
+    return valid, marked
 
 
 def _check_range(name: str, arr: AnyArray, valid: BoolArray, where: str, source: str) -> None:
@@ -433,12 +437,12 @@ def decode(profile: Profile, targets: Mapping[str, RawTarget], *, camera: Mappin
         out[name] = _materialise(spec, targets[spec.target], camera, f"frame {frame_id}: channel {name}",
                                  coded.pop(name))
     size = next(iter(targets.values())).size
-    valid = _valid_mask(profile, out, coded, size)
-    # The channels that define validity were read through their codes just now; the other
-    # coded channels are checked by whatever reads them.
-    for name in (*profile.valid_finite, *profile.valid_nonzero):
-        if name in coded:
-            coded[name].verify(valid)
+    valid, marked = _valid_mask(profile, out, coded, size)
+    # The channels that define validity were read through their codes just now, marks
+    # counted; the exact check runs where a marked code occurred. The other coded channels
+    # are checked by whatever reads them.
+    for name in marked:
+        coded[name].verify(valid)
     for name, arr in out.items():
         spec = profile.channels[name]
         _check_range(name, arr, valid, f"frame {frame_id}: channel {name}",

@@ -422,18 +422,28 @@ def flag_counts(codes: tuple[NDArray[Any], ...], flags: tuple[NDArray[np.uint8],
     return out
 
 
-def and_keep(valid: NDArray[np.bool_], codes: NDArray[Any], keep: NDArray[np.bool_], *,
-             n_threads: int | None = None) -> None:
-    """In place, ``valid &= keep[codes]`` (``valid`` C-contiguous bool, ``keep`` one entry per code)."""
+def and_keep(valid: NDArray[np.bool_], codes: NDArray[Any], keep: NDArray[np.bool_],
+             marks: NDArray[Any] | None = None, *, n_threads: int | None = None) -> int:
+    """In place, ``valid &= keep[codes]`` (``valid`` C-contiguous bool, ``keep`` one entry per
+    code); returns how many pixels hold a code that ``marks`` (same length, non-zero = marked)
+    marks, counted in the same pass, or 0 without ``marks``."""
     from gbuftools.kernels._gather import and_keep as kernel
 
     codes = _codes_arg(codes)
     if valid.dtype != np.bool_ or not valid.flags.c_contiguous or valid.shape != codes.shape:
         raise TypeError(f"valid: expected C-contiguous bool of shape {codes.shape}")
-    if keep.dtype != np.bool_ or keep.ndim != 1 or keep.shape[0] < np.iinfo(codes.dtype).max + 1:
+    n_codes = np.iinfo(codes.dtype).max + 1
+    if keep.dtype != np.bool_ or keep.ndim != 1 or keep.shape[0] < n_codes:
         raise TypeError(f"keep: expected bool with an entry per {codes.dtype} code, found {keep.dtype} {keep.shape}")
-    with _threads_ctx(_thread_count(n_threads)) as n:
-        kernel(valid.reshape(-1), codes.reshape(-1), np.ascontiguousarray(keep), n)
+    table = keep[:n_codes].astype(np.uint8)
+    if marks is not None:
+        if marks.ndim != 1 or marks.shape[0] < n_codes:
+            raise TypeError(f"marks: expected an entry per {codes.dtype} code, found shape {marks.shape}")
+        table |= (marks[:n_codes] != 0).astype(np.uint8) << 1
+    marked = np.zeros(_thread_count(n_threads), np.int64)
+    with _threads_ctx(marked.shape[0]):
+        kernel(valid.reshape(-1), codes.reshape(-1), _readonly(table), marked)
+    return int(marked.sum())
 
 
 def gather_int(table: NDArray[np.int32], codes: NDArray[Any], *, n_threads: int | None = None) -> NDArray[np.int32]:

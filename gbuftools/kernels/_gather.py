@@ -97,21 +97,28 @@ def flag_counts_planes(codes: tuple[NDArray[np.uint16], ...], flags: NDArray[np.
 
 
 def _keep_sig(codes: types.Type) -> types.Signature:
-    return types.void(_rw(types.boolean), _ro(codes), _ro(types.boolean), types.int64)
+    return types.void(_rw(types.boolean), _ro(codes), _ro(types.uint8), _rw(types.int64))
 
 
 @njit([_keep_sig(types.uint16), _keep_sig(types.uint8)], **PARALLEL_NJIT)
-def and_keep(valid: NDArray[np.bool_], codes: NDArray[np.uint16], keep: NDArray[np.bool_], n_chunks: int) -> None:
-    """valid &= keep[codes]: a validity predicate of a coded channel, without its values."""
+def and_keep(valid: NDArray[np.bool_], codes: NDArray[np.uint16], table: NDArray[np.uint8],
+             marked: NDArray[np.int64]) -> None:
+    """valid &= bit 0 of table[codes]: a validity predicate of a coded channel, without its
+    values; ``marked[t]`` counts chunk t's codes whose bit 1 is set (codes to check)."""
     n = valid.shape[0]
+    n_chunks = marked.shape[0]
     step = (n + n_chunks - 1) // n_chunks
     for t in prange(n_chunks):
         start = min(n, t * step)
         stop = min(n, start + step)
         vs = valid[start:stop]
         cs = codes[start:stop]
+        count = 0
         for i in range(cs.shape[0]):
-            vs[i] = vs[i] & keep[cs[i]]
+            k = table[cs[i]]
+            vs[i] = vs[i] & ((k & 1) != 0)
+            count += k >> 1
+        marked[t] = count
 
 
 @njit([types.void(_ro(types.int32), _ro(c), _rw(types.int32), types.int64) for c in (types.uint16, types.uint8)],

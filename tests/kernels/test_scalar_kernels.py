@@ -79,7 +79,11 @@ def test_flag_counts_and_keep_and_gather_int_match_numpy(dtype: type, threads: i
         (int((g & 1).sum()), int(((g >> 1) & 1)[valid].sum()))]
     keep = rng.random(n_codes) < 0.5
     out = valid.copy()
-    kernels.and_keep(out, codes, keep, n_threads=threads)
+    assert kernels.and_keep(out, codes, keep, n_threads=threads) == 0
+    assert np.array_equal(out, valid & keep[codes])
+    out = valid.copy()
+    # Marks are counted over every pixel (refusals hold anywhere), in the same pass.
+    assert kernels.and_keep(out, codes, keep, flags, n_threads=threads) == int((flags[codes] != 0).sum())
     assert np.array_equal(out, valid & keep[codes])
     table = rng.integers(-1, 7, n_codes).astype(np.int32)
     assert np.array_equal(kernels.gather_int(table, codes, n_threads=threads), table[codes])
