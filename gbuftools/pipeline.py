@@ -253,7 +253,7 @@ def evaluate_dir(path: str | Path, *, profile: Profile | str, rules: RuleSet, gt
     results = []
     failed = []
     job = ("score", rules, gt, boundary_tolerance)
-    for frame_id, result, error in _frames_done(cap, job, resolve_jobs(jobs, cap)):
+    for frame_id, result, error in map_frames(cap, job, resolve_jobs(jobs, cap)):
         if result is not None:
             results.append(result)
         else:
@@ -296,18 +296,21 @@ def resolve_jobs(jobs: int | None, capture: Capture) -> int:
 _WORKER: dict[str, Any] = {}
 
 
-def _worker_init(capture: Capture, job: tuple[Any, ...], threads: int) -> None:
+FrameTask = Callable[[Capture, tuple[Any, ...], int], tuple[str, Any, "CaptureError | None"]]
+
+
+def _worker_init(capture: Capture, job: tuple[Any, ...], threads: int, task: FrameTask) -> None:
     # Set before the kernels load in this process: numba reads its thread count once, and
     # jobs x threads must not exceed the cores.
     os.environ["NUMBA_NUM_THREADS"] = str(threads)
     os.environ["GBUFTOOLS_IO_THREADS"] = str(threads)
     keep_freed_memory()
     warm_up()
-    _WORKER["capture"], _WORKER["job"] = capture, job
+    _WORKER["capture"], _WORKER["job"], _WORKER["task"] = capture, job, task
 
 
 def _worker_task(index: int) -> tuple[str, Any, CaptureError | None]:
-    return _frame_task(_WORKER["capture"], _WORKER["job"], index)
+    return _WORKER["task"](_WORKER["capture"], _WORKER["job"], index)
 
 
 def _frame_task(cap: Capture, job: tuple[Any, ...], index: int) -> tuple[str, Any, CaptureError | None]:
@@ -333,13 +336,16 @@ def _frame_task(cap: Capture, job: tuple[Any, ...], index: int) -> tuple[str, An
         return frame.frame_id, None, err
 
 
-def _frames_done(capture: Capture, job: tuple[Any, ...],
-                 jobs: int) -> Iterator[tuple[str, Any, CaptureError | None]]:
-    """(frame id, result or None, its error or None) for every frame, in frame order."""
+def map_frames(capture: Capture, job: tuple[Any, ...], jobs: int,
+               task: FrameTask | None = None) -> Iterator[tuple[str, Any, CaptureError | None]]:
+    """``task(capture, job, i)`` for every frame i, in ``jobs`` processes: (frame id, result or
+    None, its error or None), in frame order. ``task`` must be a module-level function (the
+    workers import it); by default the score / decode / segment tasks of this module."""
+    task = task or _frame_task
     if jobs == 1:
         warm_up()
         for i in range(len(capture.frames)):
-            yield _frame_task(capture, job, i)
+            yield task(capture, job, i)
         return
     import concurrent.futures
     import multiprocessing
@@ -349,7 +355,7 @@ def _frames_done(capture: Capture, job: tuple[Any, ...],
     # state once a parallel kernel has run.
     with concurrent.futures.ProcessPoolExecutor(
             max_workers=jobs, mp_context=multiprocessing.get_context("spawn"),
-            initializer=_worker_init, initargs=(capture, job, threads)) as pool:
+            initializer=_worker_init, initargs=(capture, job, threads, task)) as pool:
         try:
             yield from pool.map(_worker_task, range(len(capture.frames)))
         except concurrent.futures.process.BrokenProcessPool as err:
@@ -419,7 +425,7 @@ def _write_frames(cap: Capture, job: tuple[Any, ...], jobs: int | None, files: C
     CaptureError is logged, its files are marked skipped and the run goes on, unless
     ``fail_fast``."""
     by_id = {f.frame_id: f for f in cap.frames}
-    for frame_id, _, error in _frames_done(cap, job, resolve_jobs(jobs, cap)):
+    for frame_id, _, error in map_frames(cap, job, resolve_jobs(jobs, cap)):
         if error is not None:
             if fail_fast:
                 raise error
@@ -621,6 +627,7 @@ __all__ = [
     "frame_truth",
     "inspect_dir",
     "label_file",
+    "map_frames",
     "match_profile",
     "open_capture",
     "preview",

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import logging
@@ -12,14 +13,14 @@ from typing import Any
 
 from gbuftools._version import __version__
 from gbuftools.classify import classify
-from gbuftools.errors import ExportError, GbufError, OutputError, OutputExistsError
+from gbuftools.errors import CaptureError, ExportError, GbufError, OutputError, OutputExistsError
 from gbuftools.export.formats import FORMAT_NAMES, ExportContext, Format, FrameLabels, Record, registry, write_json
 from gbuftools.export.images import PREVIEW_DOC, TONEMAP_DOC, frame_image
 from gbuftools.export.instances import CONNECTIVITY, ID_CHANNELS, find_instances
 from gbuftools.export.yolo import DEFAULT_TOLERANCE
 from gbuftools.io import write_image
 from gbuftools.io.capture import FrameFiles
-from gbuftools.pipeline import classes_document, open_capture, staged_output
+from gbuftools.pipeline import classes_document, map_frames, open_capture, resolve_jobs, staged_output
 from gbuftools.profiles import Profile
 from gbuftools.rules import RuleSet
 
@@ -129,7 +130,7 @@ def export_dir(path: str | Path, out: str | Path, *, profile: Profile, rules: Ru
                formats: str | Iterable[str], camera: Mapping[str, float] | None = None,
                overwrite: bool = False, resume: bool = False, instances: str = "auto",
                stuff: Iterable[str] = (), tolerance: float = DEFAULT_TOLERANCE,
-               progress: Progress | None = None) -> ExportResult:
+               progress: Progress | None = None, jobs: int | None = 1) -> ExportResult:
     """Label every frame of a capture and write it in training-dataset formats.
 
     Parameters
@@ -153,6 +154,9 @@ def export_dir(path: str | Path, out: str | Path, *, profile: Profile, rules: Ru
         Class names exported as regions rather than objects (no instances).
     tolerance
         Polygon simplification tolerance in pixels (yolo-seg).
+    jobs
+        Worker processes (None: as :func:`gbuftools.pipeline.resolve_jobs` decides); the
+        files are byte-identical at any count.
 
     Every file is written to a staging folder inside ``out`` and moved into place
     only when every frame succeeded, so a failed export leaves ``out`` as it was.
@@ -205,11 +209,16 @@ def export_dir(path: str | Path, out: str | Path, *, profile: Profile, rules: Ru
     try:
         with staged_output(out, [*written, *aggregates, MANIFEST], overwrite=overwrite or resume) as staging:
             try:
-                for ff in redo:
-                    entries[ff.frame_id] = _export_frame(cap, ff, staging, capture, rules, ctx, fmts, id_channel,
-                                                         index[ff.frame_id], records, sources[ff.frame_id])
+                todo = dataclasses.replace(cap, frames=tuple(redo))
+                job = (staging, capture, rules, ctx, fmts, id_channel, index, sources)
+                for frame_id, done, error in map_frames(todo, job, resolve_jobs(jobs, todo), _export_task):
+                    if error is not None:
+                        raise error
+                    entries[frame_id], frame_records = done
+                    for fmt_name, record in frame_records.items():
+                        records.setdefault(fmt_name, {})[frame_id] = record
                     if progress:
-                        progress(ff.frame_id)
+                        progress(frame_id)
                 for fmt in fmts:
                     if fmt.aggregates:
                         fmt.write_aggregates(staging, [(None, f.frame_id, index[f.frame_id],
@@ -288,6 +297,20 @@ def _keepable(out: Path, old: dict[str, Any], fmts: list[Format],
             kept = {fid: e for fid, e in kept.items() if fid in found}
             records[fmt.name] = {fid: found[fid] for fid in kept}
     return kept, records
+
+
+def _export_task(cap: Any, job: tuple[Any, ...], i: int) -> tuple[str, Any, CaptureError | None]:
+    """One frame of an export, in this process or a worker: its manifest entry and format
+    records, or the error that stops the export."""
+    staging, capture, rules, ctx, fmts, id_channel, index, sources = job
+    ff = cap.frames[i]
+    records: dict[str, dict[str, Record]] = {}
+    try:
+        entry = _export_frame(cap, ff, staging, capture, rules, ctx, fmts, id_channel, index[ff.frame_id], records,
+                              sources[ff.frame_id])
+    except CaptureError as err:
+        return ff.frame_id, None, err
+    return ff.frame_id, (entry, {name: r[ff.frame_id] for name, r in records.items()}), None
 
 
 def _export_frame(cap: Any, ff: FrameFiles, staging: Path, capture: Path, rules: RuleSet, ctx: ExportContext,

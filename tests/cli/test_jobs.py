@@ -11,7 +11,14 @@ import pytest
 from click.testing import CliRunner
 
 from gbuftools.cli import cli
-from gbuftools.pipeline import MIN_FRAMES_PER_JOB, _worker_init, evaluate_dir, open_capture, resolve_jobs
+from gbuftools.pipeline import (
+    MIN_FRAMES_PER_JOB,
+    _frame_task,
+    _worker_init,
+    evaluate_dir,
+    open_capture,
+    resolve_jobs,
+)
 from gbuftools.rules import load_rules
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -64,7 +71,7 @@ def test_default_jobs_and_threads_per_worker(monkeypatch: pytest.MonkeyPatch) ->
     # A worker's kernels and EXR reads get cores // jobs threads, so jobs x threads <= cores.
     monkeypatch.setenv("NUMBA_NUM_THREADS", "99")
     monkeypatch.setenv("GBUFTOOLS_IO_THREADS", "99")
-    _worker_init(cap, (load_rules(RULES), None, None), 1)
+    _worker_init(cap, ("score", load_rules(RULES), None, None), 1, _frame_task)
     assert os.environ["NUMBA_NUM_THREADS"] == "1" and os.environ["GBUFTOOLS_IO_THREADS"] == "1"
 
 
@@ -83,3 +90,15 @@ def test_written_files_are_byte_identical_at_any_jobs(command: list[str], tmp_pa
         contents.append({p.name: p.read_bytes() for p in sorted(out.iterdir())})
     assert contents[0] == contents[1] and contents[0]
     assert not any(name.startswith("frame0012") for name in contents[0])
+
+
+def test_export_files_are_byte_identical_at_any_jobs(tmp_path: Path) -> None:
+    contents = []
+    for jobs in ("1", "2"):
+        out = tmp_path / f"export{jobs}"
+        result = CliRunner().invoke(cli, ["export", str(GBUFFER), "-p", "unreal-gbuffer", "-r", str(RULES),
+                                          "--format", "ids,voc,cityscapes,coco,coco-panoptic,yolo-seg",
+                                          "--jobs", jobs, "-o", str(out)])
+        assert result.exit_code == 0, result.stderr
+        contents.append({str(p.relative_to(out)): p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()})
+    assert contents[0] == contents[1] and len(contents[0]) > 20
