@@ -82,10 +82,17 @@ def find_frames(capture: Path, targets: dict[str, tuple[str, ...]], extensions: 
                     # never also counts as a flat name.
                     hits.setdefault(m["frame"], {}).setdefault(target, capture / rel)
                     break
+    root = capture.resolve()
     frames = []
     for frame_id, files in hits.items():
         if not any(t in files for t in needed):
             continue
+        for path in files.values():
+            # A link may point anywhere; only files inside the capture folder are read.
+            real = path.resolve()
+            if not real.is_relative_to(root):
+                raise CaptureError(f"{path}: frame {frame_id}: a symlink to {real}, outside the capture folder "
+                                   f"{root}; gbuftools reads only files inside it (copy the file in instead)")
         first = files[next(t for t in needed if t in files)]
         folder = first.parent
         frames.append(FrameFiles(frame_id, files, tuple(t for t in needed if t not in files), folder))

@@ -268,6 +268,10 @@ def _file_templates(t: Table, key: str) -> tuple[str, ...]:
         if "{frame}" not in f or "{" in rest or "}" in rest:
             raise t.fail(key, f"item {i}: a file template holds exactly the placeholder "
                               f"{{frame}} and nothing else in braces, found {f!r}")
+        parts = f.replace("\\", "/").split("/")
+        if f.startswith(("/", "\\")) or (len(f) > 1 and f[1] == ":") or ".." in parts:
+            raise t.fail(key, f"item {i}: a file template names a file inside the capture folder (relative, "
+                              f"no '..'), found {f!r}")
     return files
 
 

@@ -268,3 +268,24 @@ def test_malformed_camera_json_names_the_file(unreal: Profile, tmp_path: Path, c
     with pytest.raises(CaptureError) as err:
         camera_for(tmp_path, frame, required=("near",))
     assert str(bad) in str(err.value) and phrase in str(err.value)
+
+
+def test_a_symlink_that_leaves_the_capture_folder_is_refused(tmp_path: Path) -> None:
+    import shutil
+
+    from gbuftools.errors import CaptureError
+    from gbuftools.pipeline import open_capture
+
+    root = Path(__file__).resolve().parents[2] / "sample_dumps" / "unreal-gbuffer"
+    capture = tmp_path / "cap"
+    shutil.copytree(root, capture)
+    outside = tmp_path / "elsewhere.png"
+    shutil.copy(capture / "frame0012" / "GBufferB.png", outside)
+    (capture / "frame0012" / "GBufferB.png").unlink()
+    (capture / "frame0012" / "GBufferB.png").symlink_to(outside)
+    with pytest.raises(CaptureError, match=r"frame0012: a symlink to .*elsewhere\.png, outside the capture folder"):
+        open_capture(capture, "unreal-gbuffer")
+    # A link that stays inside the folder is followed as usual.
+    (capture / "frame0012" / "GBufferB.png").unlink()
+    (capture / "frame0012" / "GBufferB.png").symlink_to(capture / "frame0000" / "GBufferB.png")
+    assert len(open_capture(capture, "unreal-gbuffer").frames) == 3
