@@ -12,6 +12,7 @@ from gbuftools.cli._options import (
     camera_option,
     camera_values,
     capture_argument,
+    jobs_option,
     json_option,
     overwrite_option,
     profile_option,
@@ -64,10 +65,11 @@ def _parse(spec_classes: tuple[str, ...], channels: str, gt: str | None, profile
               help="Rules TOML file to write.")
 @overwrite_option
 @json_option
+@jobs_option
 def command(capture: Path, profile: str, options: tuple[str, ...], camera: tuple[str, ...], gt: str | None,
             gt_dir: Path | None, spec_classes: tuple[str, ...], channels: str, max_boxes: int, min_precision: float,
             holdout: float, holdout_frames: str | None, seed: int, max_samples: int, single_box: bool,
-            output: Path, overwrite: bool, as_json: bool) -> None:
+            output: Path, overwrite: bool, as_json: bool, jobs: int | None) -> None:
     """Learn each class as a union of boxes from labelled frames; print train and held-out scores."""
     from gbuftools.fit import fit_rules, score_lines, write_rules
 
@@ -82,7 +84,7 @@ def command(capture: Path, profile: str, options: tuple[str, ...], camera: tuple
                        max_boxes=max_boxes, min_precision=min_precision, holdout=holdout,
                        holdout_frames=holdout_frames, seed=seed, max_samples=max_samples,
                        method="single-box" if single_box else "tree", camera=camera_values(camera),
-                       rules_id=output.stem, rules_path=str(output), progress=log.info)
+                       rules_id=output.stem, rules_path=str(output), progress=log.info, jobs=jobs)
     write_rules(output, result.text, overwrite=overwrite)
     if as_json:
         _render.emit_json({"output": str(output), **result.summary()})

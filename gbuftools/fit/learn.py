@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as _dt
 import logging
 import math
@@ -33,7 +34,7 @@ from gbuftools.fit.sampling import (
 )
 from gbuftools.fit.writer import rules_text
 from gbuftools.metrics import Confusion
-from gbuftools.pipeline import Capture, frame_truth, open_capture, score_frame, warm_up
+from gbuftools.pipeline import Capture, frame_truth, map_frames, open_capture, resolve_jobs
 from gbuftools.profiles import Profile, load_profile
 from gbuftools.rules import RuleSet, parse_rules
 
@@ -128,7 +129,8 @@ def fit_rules(path: str | Path, *, profile: Profile | str, classes: Sequence[tup
               holdout: float = 0.25, holdout_frames: str | None = None, seed: int = 0,
               max_samples: int = DEFAULT_MAX_SAMPLES, max_leaves: int = 32, min_leaf: int = 10,
               method: str = "tree", camera: Mapping[str, float] | None = None, rules_id: str = "fitted",
-              rules_path: str = "<fitted rules>", progress: Callable[[str], None] | None = None) -> FitResult:
+              rules_path: str = "<fitted rules>", progress: Callable[[str], None] | None = None,
+              jobs: int | None = 1) -> FitResult:
     """Learn each class as a union of boxes from labelled frames, and score the rules honestly.
 
     Parameters
@@ -252,14 +254,18 @@ def fit_rules(path: str | Path, *, profile: Profile | str, classes: Sequence[tup
     body = rules_text(rules_id=rules_id, description=description, classes=cdicts, ground_truth=ground_truth)
     rules = _parse(body, rules_path, rules_id)
 
-    warm_up()
     by_id = {f.frame_id: f for f in cap.frames}
     scores: dict[str, Confusion | None] = {}
     for split, ids in (("train", train), ("held_out", held)):
         total = None
-        for fid in ids:
-            conf = score_frame(cap, by_id[fid], rules, gt_dir=label_dir)[2].confusion
-            total = conf if total is None else total + conf
+        # Every pixel of the split's frames through the real classify path, in ``jobs``
+        # worker processes; integer confusions, so the same sums at any count.
+        split_cap = dataclasses.replace(cap, frames=tuple(by_id[fid] for fid in ids))
+        for fid, result, error in map_frames(split_cap, ("score", rules, label_dir, None),
+                                             resolve_jobs(jobs, split_cap) if ids else 1):
+            if error is not None:
+                raise error
+            total = result.confusion if total is None else total + result.confusion
             if progress:
                 progress(f"scored {split} frame {fid}")
         scores[split] = total

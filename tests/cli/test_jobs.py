@@ -102,3 +102,13 @@ def test_export_files_are_byte_identical_at_any_jobs(tmp_path: Path) -> None:
         assert result.exit_code == 0, result.stderr
         contents.append({str(p.relative_to(out)): p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()})
     assert contents[0] == contents[1] and len(contents[0]) > 20
+
+
+def test_fit_scores_are_the_same_at_any_jobs(tmp_path: Path) -> None:
+    from gbuftools.fit import fit_rules
+
+    classes = (("foliage", (1, 2)), ("metal", (3,)), ("crate", (4,)))
+    one, two = (fit_rules(GBUFFER, profile="unreal-gbuffer", classes=classes, gt="stencil", jobs=j) for j in (1, 2))
+    assert one.text.split("format =", 1)[1] == two.text.split("format =", 1)[1]
+    for split in ("train", "held_out"):
+        assert one.scores[split].counts.tolist() == two.scores[split].counts.tolist()
