@@ -66,6 +66,9 @@ def profile(p: Profile) -> None:
     for t in p.targets.values():
         opt = " (optional)" if t.optional else ""
         click.echo(f"  {t.name}{opt}: {t.format}; files {', '.join(t.files)}")
+    if p.image is not None:
+        click.echo(f"final image (export): files {', '.join(p.image.files)} "
+                   f"({', '.join(p.image.extensions)}); {p.image.encoding}")
     click.echo("canonical channels:")
     rows = []
     for name in CHANNELS:

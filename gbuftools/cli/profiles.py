@@ -22,7 +22,9 @@ def command(ctx: click.Context, as_json: bool) -> None:
         _render.emit_json([{"id": e.id, "path": str(e.path), "origin": e.origin, "error": e.error,
                             "engine": e.profile.engine if e.profile else None,
                             "confidence": e.profile.confidence if e.profile else None,
-                            "channels": {n: e.profile.recovery(n)[0] for n in CHANNELS} if e.profile else {}}
+                            "channels": {n: e.profile.recovery(n)[0] for n in CHANNELS} if e.profile else {},
+                            "image": {"files": list(e.profile.image.files), "encoding": e.profile.image.encoding}
+                            if e.profile and e.profile.image else None}
                            for e in entries])
     else:
         _render.profiles(entries)

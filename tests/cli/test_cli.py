@@ -54,8 +54,11 @@ def test_profiles_lists_builtins(runner: CliRunner) -> None:
     code, out, _ = invoke(runner, "profiles", "--json")
     ids = {p["id"] for p in json.loads(out)}
     assert {"unreal-gbuffer", "unreal-bufferviz"} <= ids
+    image = next(p for p in json.loads(out) if p["id"] == "unreal-gbuffer")["image"]
+    assert image["encoding"] == "srgb" and "{frame}/FinalImage" in image["files"]
     code, out, _ = invoke(runner, "profiles", "show", "unreal-gbuffer")
     assert code == 0 and "DeferredShadingCommon.ush" in out and "gbufferc_alpha" in out
+    assert "final image (export): files {frame}/FinalImage" in out and "srgb" in out
     code, out, _ = invoke(runner, "profiles", "ops", "--json")
     assert "reversed_z_to_view_depth" in {o["op"] for o in json.loads(out)}
 
