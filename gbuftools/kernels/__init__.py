@@ -474,7 +474,7 @@ def gather_codes(table: NDArray[Any], codes: NDArray[Any], *,
     (0xFFFFFFFF marks one), with an entry for every possible code; ``codes`` is
     uint8 or uint16 of any shape, C-contiguous.
     """
-    from gbuftools.kernels._gather import gather_float, gather_uint
+    from gbuftools.kernels._gather import gather
 
     if table.dtype not in (np.float32, np.uint32) or table.ndim != 1 or not table.flags.c_contiguous:
         raise TypeError(f"table: expected a 1-D C-contiguous float32 or uint32 array, found {table.dtype} "
@@ -487,10 +487,10 @@ def gather_codes(table: NDArray[Any], codes: NDArray[Any], *,
                          f"found {table.shape[0]}")
     flat = codes.reshape(-1)
     out = np.empty(flat.shape[0], table.dtype)
-    kernel = gather_float if table.dtype == np.float32 else gather_uint
+    marker = np.float32(np.nan) if table.dtype == np.float32 else np.uint32(0xFFFFFFFF)
     bad = np.zeros(_thread_count(n_threads), np.bool_)
     with _threads_ctx(bad.shape[0]):
-        kernel(table, flat, out, bad)
+        gather(table, flat, out, bad, marker)
     return out.reshape(codes.shape), bool(bad.any())
 
 

@@ -89,25 +89,16 @@ def boundary_flags(pred: NDArray[np.uint16], truth: NDArray[np.int32], known: ND
 
 
 @njit(**NJIT)
-def _near_truth(truth: NDArray[np.int32], flags: NDArray[np.uint8], k: int, y: int, x: int,
-                dy: NDArray[np.int32], dx: NDArray[np.int32]) -> bool:
-    height, width = truth.shape
+def _near(labels: NDArray[np.int32], flags: NDArray[np.uint8], bit: np.uint8, value: int, y: int, x: int,
+          dy: NDArray[np.int32], dx: NDArray[np.int32]) -> bool:
+    """Whether a pixel within the offsets (dy, dx) of (y, x) is a boundary pixel (``bit`` of
+    ``flags``) of ``labels`` holding ``value``: a true boundary of class k, or a predicted one
+    of label id k."""
+    height, width = labels.shape
     for i in range(dy.shape[0]):
         yy = y + dy[i]
         xx = x + dx[i]
-        if 0 <= yy < height and 0 <= xx < width and (flags[yy * width + xx] & TRUE_BIT) and truth[yy, xx] == k:
-            return True
-    return False
-
-
-@njit(**NJIT)
-def _near_pred(pred: NDArray[np.uint16], flags: NDArray[np.uint8], label: np.uint16, y: int, x: int,
-               dy: NDArray[np.int32], dx: NDArray[np.int32]) -> bool:
-    height, width = pred.shape
-    for i in range(dy.shape[0]):
-        yy = y + dy[i]
-        xx = x + dx[i]
-        if 0 <= yy < height and 0 <= xx < width and (flags[yy * width + xx] & PRED_BIT) and pred[yy, xx] == label:
+        if 0 <= yy < height and 0 <= xx < width and (flags[yy * width + xx] & bit) and labels[yy, xx] == value:
             return True
     return False
 
@@ -132,11 +123,11 @@ def _rows_counts(pred: NDArray[np.uint16], truth: NDArray[np.int32], flags: NDAr
             if f & PRED_BIT:
                 k = id_index[pred[y, x]]
                 part[k, 1] += 1
-                part[k, 0] += _near_truth(truth, flags, k, y, x, dy, dx)
+                part[k, 0] += _near(truth, flags, TRUE_BIT, k, y, x, dy, dx)
             if f & TRUE_BIT:
                 k = truth[y, x]
                 part[k, 3] += 1
-                part[k, 2] += _near_pred(pred, flags, class_ids[k], y, x, dy, dx)
+                part[k, 2] += _near(pred, flags, PRED_BIT, class_ids[k], y, x, dy, dx)
         i += 1
 
 

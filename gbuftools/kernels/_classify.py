@@ -14,6 +14,7 @@ import numpy as np
 from numba import njit, prange, types
 from numpy.typing import NDArray
 
+from gbuftools.kernels._chunks import span
 from gbuftools.kernels._config import NJIT, PARALLEL_NJIT
 
 # Pixels are classified in blocks so each box/channel test is a straight loop
@@ -194,10 +195,8 @@ def classify_kernel(
     (never ``numba.get_num_threads()``, which would disable the cache).
     """
     n = labels.shape[0]
-    step = (n + n_chunks - 1) // n_chunks
     for t in prange(n_chunks):
-        start = min(t * step, n)
-        stop = min(start + step, n)
+        start, stop = span(t, n, n_chunks)
         _classify_span(
             planes,
             valid,
@@ -304,11 +303,9 @@ def lut_planes_kernel(
     n = labels.shape[0]
     n_classes = class_ids.shape[0]
     ignored_cell = n_classes * n_classes
-    step = (n + n_chunks - 1) // n_chunks
     by_code = gt.shape[0] == 0 and gt_codes.shape[0] > 0
     for t in prange(n_chunks):
-        start = min(t * step, n)
-        stop = min(start + step, n)
+        start, stop = span(t, n, n_chunks)
         hist = conf_parts[t]
         mask = np.empty(_BLOCK, luts.dtype)
         pred = np.empty(_BLOCK, np.int32)

@@ -14,6 +14,7 @@ import numpy as np
 from numba import njit, prange, types
 from numpy.typing import NDArray
 
+from gbuftools.kernels._chunks import span
 from gbuftools.kernels._config import PARALLEL_NJIT
 
 
@@ -26,47 +27,27 @@ def _rw(dtype: types.Type) -> types.Array:
 
 
 def _gather_sig(table: types.Type, codes: types.Type) -> types.Signature:
-    return types.void(_ro(table), _ro(codes), _rw(table), _rw(types.boolean))
+    return types.void(_ro(table), _ro(codes), _rw(table), _rw(types.boolean), table)
 
 
-@njit([_gather_sig(types.float32, types.uint16), _gather_sig(types.float32, types.uint8)], **PARALLEL_NJIT)
-def gather_float(table: NDArray[np.float32], codes: NDArray[np.uint16], out: NDArray[np.float32],
-                 bad: NDArray[np.bool_]) -> None:
-    """out = table[codes]; ``bad[t]`` when chunk t gathered a NaN (a code the chain refuses)."""
+@njit([_gather_sig(table, codes) for table in (types.float32, types.uint32) for codes in (types.uint16, types.uint8)],
+      **PARALLEL_NJIT)
+def gather(table: NDArray[np.float32], codes: NDArray[np.uint16], out: NDArray[np.float32],
+           bad: NDArray[np.bool_], marker: np.float32) -> None:
+    """out = table[codes]; ``bad[t]`` when chunk t gathered a refused code: NaN in a float
+    table (pass NaN as ``marker``, which nothing equals), ``marker`` (0xFFFFFFFF) in an
+    integer one, where ``v != v`` never holds."""
     n = codes.shape[0]
     n_chunks = bad.shape[0]
-    step = (n + n_chunks - 1) // n_chunks
     for t in prange(n_chunks):
-        start = min(n, t * step)
-        stop = min(n, start + step)
+        start, stop = span(t, n, n_chunks)
         cs = codes[start:stop]
         os_ = out[start:stop]
         flag = False
         for i in range(cs.shape[0]):
             v = table[cs[i]]
             os_[i] = v
-            flag |= v != v
-        bad[t] = flag
-
-
-@njit([_gather_sig(types.uint32, types.uint16), _gather_sig(types.uint32, types.uint8)], **PARALLEL_NJIT)
-def gather_uint(table: NDArray[np.uint32], codes: NDArray[np.uint16], out: NDArray[np.uint32],
-                bad: NDArray[np.bool_]) -> None:
-    """out = table[codes]; ``bad[t]`` when chunk t gathered the refusal marker 0xFFFFFFFF."""
-    n = codes.shape[0]
-    n_chunks = bad.shape[0]
-    step = (n + n_chunks - 1) // n_chunks
-    marker = np.uint32(0xFFFFFFFF)
-    for t in prange(n_chunks):
-        start = min(n, t * step)
-        stop = min(n, start + step)
-        cs = codes[start:stop]
-        os_ = out[start:stop]
-        flag = False
-        for i in range(cs.shape[0]):
-            v = table[cs[i]]
-            os_[i] = v
-            flag |= v == marker
+            flag |= (v != v) | (v == marker)
         bad[t] = flag
 
 
@@ -78,10 +59,8 @@ def flag_counts_planes(codes: tuple[NDArray[np.uint16], ...], flags: NDArray[np.
     use per channel count and code type."""
     n = valid.shape[0]
     n_chunks = parts.shape[0]
-    step = (n + n_chunks - 1) // n_chunks
     for t in prange(n_chunks):
-        start = min(n, t * step)
-        stop = min(n, start + step)
+        start, stop = span(t, n, n_chunks)
         vs = valid[start:stop]
         for c in range(len(codes)):
             row = codes[c][start:stop]
@@ -107,10 +86,8 @@ def and_keep(valid: NDArray[np.bool_], codes: NDArray[np.uint16], table: NDArray
     values; ``marked[t]`` counts chunk t's codes whose bit 1 is set (codes to check)."""
     n = valid.shape[0]
     n_chunks = marked.shape[0]
-    step = (n + n_chunks - 1) // n_chunks
     for t in prange(n_chunks):
-        start = min(n, t * step)
-        stop = min(n, start + step)
+        start, stop = span(t, n, n_chunks)
         vs = valid[start:stop]
         cs = codes[start:stop]
         count = 0
@@ -126,10 +103,8 @@ def and_keep(valid: NDArray[np.bool_], codes: NDArray[np.uint16], table: NDArray
 def gather_int(table: NDArray[np.int32], codes: NDArray[np.uint16], out: NDArray[np.int32], n_chunks: int) -> None:
     """out = table[codes] for an int32 table (class indices of every code)."""
     n = codes.shape[0]
-    step = (n + n_chunks - 1) // n_chunks
     for t in prange(n_chunks):
-        start = min(n, t * step)
-        stop = min(n, start + step)
+        start, stop = span(t, n, n_chunks)
         cs = codes[start:stop]
         os_ = out[start:stop]
         for i in range(cs.shape[0]):

@@ -12,6 +12,7 @@ import numpy as np
 from numba import njit, prange, types
 from numpy.typing import NDArray
 
+from gbuftools.kernels._chunks import span
 from gbuftools.kernels._config import NJIT, PARALLEL_NJIT
 
 _F32_RO = types.Array(types.float32, 1, "C", readonly=True)
@@ -31,14 +32,12 @@ def unorm_codes(x: NDArray[np.float32], scale: np.float32, out: NDArray[np.uint3
     domain (non-finite, or beyond [0, 1] by more than 1e-3), whose codes are meaningless."""
     n = x.shape[0]
     n_chunks = bad.shape[0]
-    step = (n + n_chunks - 1) // n_chunks
     half = np.float32(0.5)
     lo = np.float32(-1e-3)
     hi = np.float32(1.0 + 1e-3)
     zero = np.float32(0.0)
     for t in prange(n_chunks):
-        start = min(n, t * step)
-        stop = min(n, start + step)
+        start, stop = span(t, n, n_chunks)
         xs = x[start:stop]
         os_ = out[start:stop]
         count = 0
@@ -58,12 +57,10 @@ def reversed_z(d: NDArray[np.float32], near: np.float32, out: NDArray[np.float32
     device depths that are not finite or negative."""
     n = d.shape[0]
     n_chunks = bad.shape[0]
-    step = (n + n_chunks - 1) // n_chunks
     zero = np.float32(0.0)
     inf = np.float32(np.inf)
     for t in prange(n_chunks):
-        start = min(n, t * step)
-        stop = min(n, start + step)
+        start, stop = span(t, n, n_chunks)
         ds = d[start:stop]
         os_ = out[start:stop]
         count = 0
@@ -110,10 +107,8 @@ def masked_stats(x: NDArray[np.float32], valid: NDArray[np.bool_], parts: NDArra
     ``valid``; min and max skip NaN and are +inf / -inf when no valid value is a number."""
     n = x.shape[0]
     n_chunks = parts.shape[0]
-    step = (n + n_chunks - 1) // n_chunks
     for t in prange(n_chunks):
-        start = min(n, t * step)
-        stop = min(n, start + step)
+        start, stop = span(t, n, n_chunks)
         _span_stats(x[start:stop], valid[start:stop], parts[t])
 
 
@@ -123,10 +118,8 @@ def int_range(x: NDArray[np.int32], parts: NDArray[np.int64]) -> None:
     """Per chunk t, ``parts[t]`` = (min, max) of ``x`` (an empty chunk leaves the neutral pair)."""
     n = x.shape[0]
     n_chunks = parts.shape[0]
-    step = (n + n_chunks - 1) // n_chunks
     for t in prange(n_chunks):
-        start = min(n, t * step)
-        stop = min(n, start + step)
+        start, stop = span(t, n, n_chunks)
         xs = x[start:stop]
         lo = np.int32(0x7FFFFFFF)
         hi = np.int32(-0x80000000)
