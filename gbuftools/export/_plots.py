@@ -48,44 +48,36 @@ def _bar_labels(ax: Any, bars: Any, values: Sequence[float]) -> None:
                     xytext=(0, 2), textcoords="offset points", ha="center", va="bottom", fontsize=7)
 
 
-def iou_bars(report: Report) -> bytes:
-    """IoU and Dice per class; undefined scores are drawn as 'n/a', classes not scored are marked."""
+def _pair_bars(report: Report, pair: tuple[tuple[str, str, str], tuple[str, str, str]], title: str,
+               mark_unscored: bool, ylabel: str | None = None) -> bytes:
+    """Two per-class scores side by side: ``pair`` is (Confusion method, label, colour) twice."""
     total = report.total
     classes = _classes(report)
     fig = _figure(max(4.0, 0.9 * len(classes) + 1.5), 3.0)
     ax = fig.add_subplot()
     x = np.arange(len(classes))
-    iou = [total.iou(k) for k, _ in classes]
-    dice = [total.dice(k) for k, _ in classes]
-    b1 = ax.bar(x - 0.2, np.nan_to_num(iou), 0.4, label="IoU", color="#3b6fb6")
-    b2 = ax.bar(x + 0.2, np.nan_to_num(dice), 0.4, label="Dice", color="#9cc3e6")
-    _bar_labels(ax, b1, iou)
-    _bar_labels(ax, b2, dice)
-    ax.set_xticks(x, [n if k in report.scored else f"{n}\n(not scored)" for k, n in classes], fontsize=8)
+    for offset, (method, label, color) in zip((-0.2, 0.2), pair, strict=True):
+        values = [getattr(total, method)(k) for k, _ in classes]
+        _bar_labels(ax, ax.bar(x + offset, np.nan_to_num(values), 0.4, label=label, color=color), values)
+    ticks = [n if not mark_unscored or k in report.scored else f"{n}\n(not scored)" for k, n in classes]
+    ax.set_xticks(x, ticks, fontsize=8)
     ax.set_ylim(0, 1.12)
-    ax.set_ylabel("score")
-    ax.set_title("IoU and Dice per class", fontsize=10)
+    if ylabel:
+        ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=10)
     ax.legend(fontsize=8, loc="lower right")
     return png_bytes(fig)
+
+
+def iou_bars(report: Report) -> bytes:
+    """IoU and Dice per class; undefined scores are drawn as 'n/a', classes not scored are marked."""
+    return _pair_bars(report, (("iou", "IoU", "#3b6fb6"), ("dice", "Dice", "#9cc3e6")), "IoU and Dice per class",
+                      mark_unscored=True, ylabel="score")
 
 
 def precision_recall_bars(report: Report) -> bytes:
-    total = report.total
-    classes = _classes(report)
-    fig = _figure(max(4.0, 0.9 * len(classes) + 1.5), 3.0)
-    ax = fig.add_subplot()
-    x = np.arange(len(classes))
-    prec = [total.precision(k) for k, _ in classes]
-    rec = [total.recall(k) for k, _ in classes]
-    b1 = ax.bar(x - 0.2, np.nan_to_num(prec), 0.4, label="precision", color="#d0743c")
-    b2 = ax.bar(x + 0.2, np.nan_to_num(rec), 0.4, label="recall", color="#6b8e23")
-    _bar_labels(ax, b1, prec)
-    _bar_labels(ax, b2, rec)
-    ax.set_xticks(x, [n for _, n in classes], fontsize=8)
-    ax.set_ylim(0, 1.12)
-    ax.set_title("precision and recall per class", fontsize=10)
-    ax.legend(fontsize=8, loc="lower right")
-    return png_bytes(fig)
+    return _pair_bars(report, (("precision", "precision", "#d0743c"), ("recall", "recall", "#6b8e23")),
+                      "precision and recall per class", mark_unscored=False)
 
 
 def frame_accuracy(report: Report, worst: Sequence[str]) -> bytes:
