@@ -410,11 +410,12 @@ def write_report(report: Report, path: Path, *, overwrite: bool = False) -> None
 
 
 class Written(list[Path]):
-    """The files a run wrote, in order; ``failed`` lists (frame id, error) of the frames it
-    skipped because they could not be read or decoded."""
+    """The files a run wrote, in order; ``frames`` is how many frames the run had, and
+    ``failed`` lists (frame id, error) of those it skipped because they could not be read."""
 
-    def __init__(self, paths: Iterable[Path], failed: list[tuple[str, str]]) -> None:
+    def __init__(self, paths: Iterable[Path], frames: int, failed: list[tuple[str, str]]) -> None:
         super().__init__(paths)
+        self.frames = frames
         self.failed = failed
 
 
@@ -458,7 +459,7 @@ def decode_dir(path: str | Path, out: str | Path, *, profile: Profile,
     failed: list[tuple[str, str]] = []
     with staged_output(out, names, overwrite=overwrite, skipped=skipped) as staging:
         _write_frames(cap, ("decode", staging), jobs, files, skipped, failed, fail_fast, progress)
-    return Written([out / n for n in names if n not in skipped], failed)
+    return Written([out / n for n in names if n not in skipped], len(cap.frames), failed)
 
 
 def frame_to_exr_channels(frame: Frame) -> dict[str, AnyArray]:
@@ -527,7 +528,7 @@ def segment_dir(path: str | Path, out: str | Path, *, profile: Profile, rules: R
         _write_frames(cap, ("segment", staging, rules), jobs, files, skipped, failed, fail_fast, progress)
         write_bytes_atomic(staging / "classes.json",
                            (json.dumps(classes_document(rules), indent=2) + "\n").encode())
-    return Written([out / n for n in names if n not in skipped], failed)
+    return Written([out / n for n in names if n not in skipped], len(cap.frames), failed)
 
 
 def match_profile(path: str | Path) -> Profile:

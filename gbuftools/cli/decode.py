@@ -44,4 +44,4 @@ def command(ctx: click.Context, capture: Path, profile: str, options: tuple[str,
         written = decode_dir(capture, output, profile=prof, camera=camera_values(camera), overwrite=overwrite,
                              progress=progress, fail_fast=fail_fast, jobs=jobs)
     log.info("wrote %d file(s) to %s", len(written), output)
-    exit_for_failed_frames(ctx, written.failed, len(written) + len(written.failed), "decoded")
+    exit_for_failed_frames(ctx, written.failed, written.frames, "decoded")

@@ -12,6 +12,7 @@ from gbuftools.cli._options import (
     camera_option,
     camera_values,
     capture_argument,
+    exit_for_failed_frames,
     fail_fast_option,
     gate_values,
     gt_dir_option,
@@ -90,9 +91,7 @@ def command(ctx: click.Context, capture: Path, profile: str, options: tuple[str,
         if results:
             click.echo("")
             _render.gates(results)
-    if report.failed:
-        log.error("%d of %d frame(s) failed (listed above and in the report's failed_frames); the others "
-                  "were scored", len(report.failed), len(report.failed) + len(report.frames))
-        ctx.exit(ExitCode.FRAMES_FAILED)
+    exit_for_failed_frames(ctx, list(report.failed), len(report.failed) + len(report.frames),
+                           "scored (the report lists them in failed_frames)")
     if not all(g.passed for g in results):
         ctx.exit(ExitCode.GATE_FAILED)

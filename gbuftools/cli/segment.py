@@ -46,4 +46,4 @@ def command(ctx: click.Context, capture: Path, profile: str, options: tuple[str,
         written = segment_dir(capture, output, profile=prof, rules=rules, camera=camera_values(camera),
                               overwrite=overwrite, progress=progress, fail_fast=fail_fast, jobs=jobs)
     log.info("wrote %d file(s) to %s", len(written), output)
-    exit_for_failed_frames(ctx, written.failed, (len(written) - 1) // 2 + len(written.failed), "segmented")
+    exit_for_failed_frames(ctx, written.failed, written.frames, "segmented")
