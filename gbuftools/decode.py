@@ -299,28 +299,48 @@ def _names(spec: ChannelSpec, raw: RawTarget) -> tuple[dict[str, int] | None, st
 
 
 def _valid_mask(profile: Profile, channels: Mapping[str, AnyArray], coded: Mapping[str, Coded],
-                shape: tuple[int, int]) -> tuple[BoolArray, set[str]]:
-    """Pixels with material data, and the coded channels among those that define them in
-    which a marked code (one to check) occurs. A coded channel's test is evaluated once per
-    code and applied through its codes, so its values are never made for it; its marks are
-    counted in the same pass."""
-    from gbuftools.kernels import and_keep
+                shape: tuple[int, int]) -> tuple[BoolArray, set[str], dict[str, tuple[float, float]]]:
+    """Pixels with material data; the coded channels among those that define them in which a
+    marked code (one to check) occurs; and (min, max) over the valid pixels of an array
+    channel whose range the last test took in its own pass.
+
+    A coded channel's test is evaluated once per code and applied through its codes, so its
+    values are never made for it; its marks are counted in the same pass. The coded tests run
+    first and a finiteness test of a float32 array last, so that when it runs every other
+    test has been applied and the range check of its channel can share its pass."""
+    from gbuftools.kernels import and_keep, keep_finite_stats
 
     marked: set[str] = set()
+    ranges: dict[str, tuple[float, float]] = {}
     valid = np.ones(shape, dtype=bool)
-    for names, test in ((profile.valid_finite, np.isfinite), (profile.valid_nonzero, lambda v: v != 0)):
-        for name in names:
-            c = coded.get(name)
-            if c is None:
-                valid &= test(channels[name])
+    tests = [*((n, True) for n in profile.valid_finite), *((n, False) for n in profile.valid_nonzero)]
+    for name, finite in tests:
+        c = coded.get(name)
+        if c is None:
+            continue
+        table = c.table
+        with np.errstate(invalid="ignore"):
+            if finite:
+                keep = np.ones(table.shape, bool) if table.dtype.kind == "u" else np.isfinite(table)
             else:
-                table = c.table
-                with np.errstate(invalid="ignore"):
-                    keep = np.ones(table.shape, bool) if table.dtype.kind == "u" and test is np.isfinite \
-                        else np.asarray(test(table), bool)
-                if and_keep(valid, c.codes, keep, c.flags):
-                    marked.add(name)
-    return valid, marked
+                keep = np.asarray(table != 0, bool)
+        if and_keep(valid, c.codes, keep, c.flags):
+            marked.add(name)
+    arrays = [(n, finite) for n, finite in tests if n not in coded]
+    last = next((i for i in range(len(arrays) - 1, -1, -1)
+                 if arrays[i][1] and channels[arrays[i][0]].dtype == np.float32
+                 and channels[arrays[i][0]].ndim == 2), None)
+    if last is not None:
+        arrays.append(arrays.pop(last))
+    for i, (name, finite) in enumerate(arrays):
+        arr = channels[name]
+        if last is not None and i == len(arrays) - 1:
+            ranges[name] = keep_finite_stats(arr, valid)
+        elif finite:
+            valid &= np.isfinite(arr)
+        else:
+            valid &= arr != 0
+    return valid, marked, ranges
 
 
 def _check_range(name: str, arr: AnyArray, valid: BoolArray, where: str, source: str) -> None:
@@ -437,7 +457,7 @@ def decode(profile: Profile, targets: Mapping[str, RawTarget], *, camera: Mappin
         out[name] = _materialise(spec, targets[spec.target], camera, f"frame {frame_id}: channel {name}",
                                  coded.pop(name))
     size = next(iter(targets.values())).size
-    valid, marked = _valid_mask(profile, out, coded, size)
+    valid, marked, ranges = _valid_mask(profile, out, coded, size)
     # The channels that define validity were read through their codes just now, marks
     # counted; the exact check runs where a marked code occurred. The other coded channels
     # are checked by whatever reads them.
@@ -445,8 +465,11 @@ def decode(profile: Profile, targets: Mapping[str, RawTarget], *, camera: Mappin
         coded[name].verify(valid)
     for name, arr in out.items():
         spec = profile.channels[name]
-        _check_range(name, arr, valid, f"frame {frame_id}: channel {name}",
-                     f"{targets[spec.target].path} {spec.source}")
+        where, source = f"frame {frame_id}: channel {name}", f"{targets[spec.target].path} {spec.source}"
+        if name not in ranges:
+            _check_range(name, arr, valid, where, source)
+        elif not CHANNELS[name].is_integer and ranges[name][0] <= ranges[name][1]:
+            _check_bounds(name, *ranges[name], where, source)
     for name in names:
         if name in out or name in coded or name in absent:
             continue

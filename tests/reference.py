@@ -298,6 +298,14 @@ def masked_stats_reference(x: np.ndarray, valid: np.ndarray) -> tuple[int, float
         float(nums.max()) if nums.size else -np.inf
 
 
+def keep_finite_stats_reference(x: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, float, float]:
+    """Oracle for :func:`gbuftools.kernels.keep_finite_stats`: the new mask, then min and max."""
+    x = np.asarray(x, np.float32)
+    kept = valid & np.isfinite(x)
+    sel = x[kept]
+    return kept, float(sel.min()) if sel.size else np.inf, float(sel.max()) if sel.size else -np.inf
+
+
 def boundary_counts_reference(pred: np.ndarray, class_ids: np.ndarray, truth: np.ndarray, tolerance: int,
                               ignore: tuple[int, ...] = ()) -> np.ndarray:
     """Oracle for :func:`gbuftools.kernels.boundary_counts`: (K, 4) int64 of matched predicted,

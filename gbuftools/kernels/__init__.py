@@ -29,6 +29,7 @@ __all__ = [
     "gather_codes",
     "gather_int",
     "int_range",
+    "keep_finite_stats",
     "masked_stats",
     "narrow_luts",
     "octahedral_decode",
@@ -638,6 +639,22 @@ def masked_stats(x: NDArray[np.float32], valid: NDArray[np.bool_], *,
         kernel(flat, np.ascontiguousarray(valid).reshape(-1), parts)
     return int(parts[:, 0].sum()), float(parts[:, 1].min()), float(parts[:, 2].max())
 
+
+def keep_finite_stats(x: NDArray[np.float32], valid: NDArray[np.bool_], *,
+                      n_threads: int | None = None) -> tuple[float, float]:
+    """In place, ``valid &= isfinite(x)``; returns ``(min, max)`` of ``x`` over the pixels
+    still valid (inf, -inf when none), from the same pass."""
+    from gbuftools.kernels._scalar import keep_finite_stats as kernel
+
+    flat = _flat_f32("x", x)
+    if not isinstance(valid, np.ndarray) or valid.dtype != np.bool_ or valid.shape != x.shape \
+            or not valid.flags.c_contiguous or not valid.flags.writeable:
+        raise TypeError(f"valid: expected writeable C-contiguous bool of shape {x.shape}, found "
+                        f"{getattr(valid, 'dtype', None)} {getattr(valid, 'shape', None)}")
+    parts = np.empty((_thread_count(n_threads), 2), np.float64)
+    with _threads_ctx(parts.shape[0]):
+        kernel(flat, valid.reshape(-1), parts)
+    return float(parts[:, 0].min()), float(parts[:, 1].max())
 
 
 def boundary_offsets(tolerance: int) -> tuple[NDArray[np.int32], NDArray[np.int32]]:

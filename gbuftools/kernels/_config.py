@@ -7,7 +7,17 @@ single edit here (or a CI check on this file) governs all of them.
 
 from __future__ import annotations
 
+import os
 from typing import Final
+
+# OpenMP threads wait passively (sleep at once) between parallel kernels. A frame's kernels
+# are separated by its file reads, 10-40 ms in which the kernel threads are idle; with
+# libgomp's default spin-then-sleep policy the first kernel after such a gap took ~5.7 ms to
+# start here (median over 20 launches after a 30-100 ms pause, 2-core VM), against ~0.08 ms
+# with passive waiting, which costs ~0.07 ms per launch when kernels follow back to back.
+# libgomp reads the variable when numba first loads it, on the first parallel kernel call,
+# which is always after this module is imported. A value the user set is kept.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 # fastmath stays off: the box tests rely on IEEE comparisons, where NaN fails
 # every ``>=`` and ``<=``; fastmath's "no NaNs" assumption would let a NaN pixel

@@ -72,6 +72,17 @@ def reversed_z(d: NDArray[np.float32], near: np.float32, out: NDArray[np.float32
 
 
 @njit(**NJIT)
+def _unkey(lo: np.int32, hi: np.int32) -> tuple[float, float]:
+    """The floats of a (min, max) pair of order keys (see _span_stats); a neutral key that
+    survived means no valid number: +inf / -inf."""
+    keys = np.array([lo, hi], np.int32)
+    keys ^= (keys >> 31) & np.int32(0x7FFFFFFF)
+    values = keys.view(np.float32)
+    return (np.float64(values[0]) if lo != np.int32(0x7FFFFFFF) else np.inf,
+            np.float64(values[1]) if hi != np.int32(-0x80000000) else -np.inf)
+
+
+@njit(**NJIT)
 def _span_stats(x: NDArray[np.float32], valid: NDArray[np.bool_], out: NDArray[np.float64]) -> None:
     # A helper of its own: written inline in the prange body, numba's parfor pass takes
     # the running min/max for reductions of the outer loop and fails.
@@ -92,12 +103,7 @@ def _span_stats(x: NDArray[np.float32], valid: NDArray[np.bool_], out: NDArray[n
         lo = min(lo, key if take else np.int32(0x7FFFFFFF))
         hi = max(hi, key if take else np.int32(-0x80000000))
     out[0] = count
-    keys = np.array([lo, hi], np.int32)
-    keys ^= (keys >> 31) & np.int32(0x7FFFFFFF)
-    values = keys.view(np.float32)
-    # A neutral key that survived means no valid number: report +inf / -inf.
-    out[1] = values[0] if lo != np.int32(0x7FFFFFFF) else np.inf
-    out[2] = values[1] if hi != np.int32(-0x80000000) else -np.inf
+    out[1], out[2] = _unkey(lo, hi)
 
 
 @njit(types.void(_F32_RO, types.Array(types.boolean, 1, "C", readonly=True), types.Array(types.float64, 2, "C")),
@@ -110,6 +116,36 @@ def masked_stats(x: NDArray[np.float32], valid: NDArray[np.bool_], parts: NDArra
     for t in prange(n_chunks):
         start, stop = span(t, n, n_chunks)
         _span_stats(x[start:stop], valid[start:stop], parts[t])
+
+
+@njit(**NJIT)
+def _span_keep_finite_stats(x: NDArray[np.float32], valid: NDArray[np.bool_], out: NDArray[np.float64]) -> None:
+    # As _span_stats, after valid &= isfinite(x): no valid pixel is then NaN.
+    lo = np.int32(0x7FFFFFFF)
+    hi = np.int32(-0x80000000)
+    bits = x.view(np.int32)
+    for i in range(x.shape[0]):
+        b = bits[i]
+        key = b ^ ((b >> 31) & np.int32(0x7FFFFFFF))
+        # Exponent bits all set: inf or NaN.
+        take = valid[i] and (b & np.int32(0x7F800000)) != np.int32(0x7F800000)
+        valid[i] = take
+        lo = min(lo, key if take else np.int32(0x7FFFFFFF))
+        hi = max(hi, key if take else np.int32(-0x80000000))
+    out[0], out[1] = _unkey(lo, hi)
+
+
+@njit(types.void(_F32_RO, types.Array(types.boolean, 1, "C"), types.Array(types.float64, 2, "C")),
+      **PARALLEL_NJIT)
+def keep_finite_stats(x: NDArray[np.float32], valid: NDArray[np.bool_], parts: NDArray[np.float64]) -> None:
+    """valid &= isfinite(x), and per chunk t ``parts[t]`` = (min, max) of ``x`` over the
+    pixels still valid (+inf / -inf when none): a validity test and its channel's range
+    check in one pass."""
+    n = x.shape[0]
+    n_chunks = parts.shape[0]
+    for t in prange(n_chunks):
+        start, stop = span(t, n, n_chunks)
+        _span_keep_finite_stats(x[start:stop], valid[start:stop], parts[t])
 
 
 @njit(types.void(types.Array(types.int32, 1, "C", readonly=True), types.Array(types.int64, 2, "C")),
