@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import functools
 import warnings
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from types import MappingProxyType
 from typing import Any
 
@@ -299,15 +299,18 @@ def _names(spec: ChannelSpec, raw: RawTarget) -> tuple[dict[str, int] | None, st
 
 
 def _valid_mask(profile: Profile, channels: Mapping[str, AnyArray], coded: Mapping[str, Coded],
+                keeps: Mapping[str, Callable[[BoolArray], tuple[float, float]]],
                 shape: tuple[int, int]) -> tuple[BoolArray, set[str], dict[str, tuple[float, float]]]:
     """Pixels with material data; the coded channels among those that define them in which a
-    marked code (one to check) occurs; and (min, max) over the valid pixels of an array
-    channel whose range the last test took in its own pass.
+    marked code (one to check) occurs; and (min, max) over the valid pixels of the channel
+    whose range the last test took in its own pass.
 
     A coded channel's test is evaluated once per code and applied through its codes, so its
-    values are never made for it; its marks are counted in the same pass. The coded tests run
-    first and a finiteness test of a float32 array last, so that when it runs every other
-    test has been applied and the range check of its channel can share its pass."""
+    values are never made for it; its marks are counted in the same pass. A channel in
+    ``keeps`` is tested from its stored values (``OpSpec.keep_finite``), never decoded. The
+    coded tests run first and a finiteness test last (of a ``keeps`` channel, else of a
+    float32 array), so that when it runs every other test has been applied and the range
+    check of its channel can share its pass."""
     from gbuftools.kernels import and_keep, keep_finite_stats
 
     marked: set[str] = set()
@@ -326,10 +329,10 @@ def _valid_mask(profile: Profile, channels: Mapping[str, AnyArray], coded: Mappi
                 keep = np.asarray(table != 0, bool)
         if and_keep(valid, c.codes, keep, c.flags):
             marked.add(name)
-    arrays = [(n, finite) for n, finite in tests if n not in coded]
+    arrays = [(n, finite) for n, finite in tests if n not in coded and n not in keeps]
     last = next((i for i in range(len(arrays) - 1, -1, -1)
                  if arrays[i][1] and channels[arrays[i][0]].dtype == np.float32
-                 and channels[arrays[i][0]].ndim == 2), None)
+                 and channels[arrays[i][0]].ndim == 2), None) if not keeps else None
     if last is not None:
         arrays.append(arrays.pop(last))
     for i, (name, finite) in enumerate(arrays):
@@ -340,7 +343,31 @@ def _valid_mask(profile: Profile, channels: Mapping[str, AnyArray], coded: Mappi
             valid &= np.isfinite(arr)
         else:
             valid &= arr != 0
+    for name, keep_finite in keeps.items():
+        ranges[name] = keep_finite(valid)
     return valid, marked, ranges
+
+
+def _keep_finite(spec: ChannelSpec, raw: RawTarget, camera: Mapping[str, float],
+                 where: str) -> Callable[[BoolArray], tuple[float, float]] | None:
+    """``valid &= isfinite(channel)`` and the channel's range on the pixels still valid,
+    from its stored float values, when its chain is one op that offers it; else None."""
+    if len(spec.ops) != 1 or CHANNELS[spec.name].components != 1:
+        return None
+    call = spec.ops[0]
+    op = OPS[call.op]
+    source = _source(spec, raw)
+    if op.keep_finite is None or source.dtype.kind != "f":
+        return None
+    params = call.resolve(dict(camera))
+
+    def keep(valid: BoolArray) -> tuple[float, float]:
+        try:
+            return op.keep_finite(source, params, valid)
+        except OpInputError as err:
+            raise InvalidPixelsError(f"{where}: decode[0] ({call.op}) on {raw.path}: {err}") from err
+
+    return keep
 
 
 def _check_range(name: str, arr: AnyArray, valid: BoolArray, where: str, source: str) -> None:
@@ -421,6 +448,13 @@ def decode(profile: Profile, targets: Mapping[str, RawTarget], *, camera: Mappin
     id_names: dict[str, dict[str, int]] = {}
     unnamed: dict[str, str] = {}
 
+    # Channels that feed a derived channel are needed as arrays now; the others stay as
+    # codes until something reads them.
+    eager = {i for n in names if n in profile.derived for i in profile.derived[n].inputs}
+    # One float channel that only defines validity, through an op that can test its output
+    # from its input, is not decoded unless read (depth, in most profiles).
+    keeps: dict[str, Callable[[BoolArray], tuple[float, float]]] = {}
+    deferred: dict[str, Callable[[], AnyArray]] = {}
     for name in profile.stored_inputs(names):
         spec = profile.channels[name]
         if spec.target not in targets:
@@ -435,10 +469,15 @@ def decode(profile: Profile, targets: Mapping[str, RawTarget], *, camera: Mappin
             continue
         where = f"frame {frame_id}: channel {name}"
         as_codes = _decode_by_table(spec, raw, camera, where, f"{raw.path} {spec.source}")
-        if as_codes is None:
-            out[name] = _run_chain(spec, raw, camera, where)
-        else:
+        if as_codes is not None:
             coded[name] = as_codes
+        elif not keeps and name in profile.valid_finite and name not in profile.valid_nonzero \
+                and name not in eager and \
+                (keep := _keep_finite(spec, raw, camera, where)) is not None:
+            keeps[name] = keep
+            deferred[name] = functools.partial(_run_chain, spec, raw, camera, where)
+        else:
+            out[name] = _run_chain(spec, raw, camera, where)
         if spec.names == "cryptomatte":
             found, reason = _names(spec, raw)
             if found is None:
@@ -449,29 +488,26 @@ def decode(profile: Profile, targets: Mapping[str, RawTarget], *, camera: Mappin
         if name in absent:
             raise CaptureError(f"frame {frame_id}: channel {name!r} defines which pixels are valid, "
                                f"but {absent[name]}")
-    # Channels that feed a derived channel are needed as arrays now; the others stay as
-    # codes until something reads them.
-    eager = {i for n in names if n in profile.derived for i in profile.derived[n].inputs}
     for name in [n for n in coded if n in eager]:
         spec = profile.channels[name]
         out[name] = _materialise(spec, targets[spec.target], camera, f"frame {frame_id}: channel {name}",
                                  coded.pop(name))
     size = next(iter(targets.values())).size
-    valid, marked, ranges = _valid_mask(profile, out, coded, size)
+    valid, marked, ranges = _valid_mask(profile, out, coded, keeps, size)
     # The channels that define validity were read through their codes just now, marks
     # counted; the exact check runs where a marked code occurred. The other coded channels
     # are checked by whatever reads them.
     for name in marked:
         coded[name].verify(valid)
-    for name, arr in out.items():
+    for name in [*out, *deferred]:
         spec = profile.channels[name]
         where, source = f"frame {frame_id}: channel {name}", f"{targets[spec.target].path} {spec.source}"
         if name not in ranges:
-            _check_range(name, arr, valid, where, source)
+            _check_range(name, out[name], valid, where, source)
         elif not CHANNELS[name].is_integer and ranges[name][0] <= ranges[name][1]:
             _check_bounds(name, *ranges[name], where, source)
     for name in names:
-        if name in out or name in coded or name in absent:
+        if name in out or name in coded or name in deferred or name in absent:
             continue
         d = profile.derived[name]
         lacking = [i for i in d.inputs if i not in out]
@@ -488,10 +524,10 @@ def decode(profile: Profile, targets: Mapping[str, RawTarget], *, camera: Mappin
         world_axes=profile.world_axes, depth_units=profile.depth_units, size=size,
         sources={t: str(r.path) for t, r in targets.items()}, camera=camera,
         options=dict(profile.selected),
-        approximate=tuple(n for n in [*out, *coded] if profile.recovery(n)[0] == "approximate"),
+        approximate=tuple(n for n in [*out, *coded, *deferred] if profile.recovery(n)[0] == "approximate"),
         names={k: MappingProxyType(v) for k, v in id_names.items()}, unnamed=unnamed, absent=absent,
     )
-    return Frame(frame_id, out, valid, meta, coded)
+    return Frame(frame_id, out, valid, meta, coded, deferred)
 
 
 def run_checks(profile: Profile, frame: Frame) -> list[str]:

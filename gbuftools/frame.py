@@ -95,38 +95,60 @@ class Coded:
 
 
 class _Channels(Mapping[str, AnyArray]):
-    """A frame's channels: decoded arrays, and coded ones made into arrays on first access."""
+    """A frame's channels: decoded arrays, and coded or deferred ones made into arrays on
+    first access."""
 
-    __slots__ = ("_arrays", "_coded", "_valid")
+    __slots__ = ("_arrays", "_coded", "_deferred", "_frame_id", "_size", "_valid")
 
-    def __init__(self, arrays: dict[str, AnyArray], coded: dict[str, Coded], valid: AnyArray) -> None:
+    def __init__(self, arrays: dict[str, AnyArray], coded: dict[str, Coded],
+                 deferred: dict[str, Callable[[], AnyArray]], valid: AnyArray, size: tuple[int, int],
+                 frame_id: str) -> None:
         self._arrays = arrays
         self._coded = coded
+        self._deferred = deferred
         self._valid = valid
+        self._size = size
+        self._frame_id = frame_id
 
     def __getitem__(self, name: str) -> AnyArray:
         arr = self._arrays.get(name)
         if arr is not None:
             return arr
-        c = self._coded[name]
-        c.verify(self._valid)
-        arr = np.ascontiguousarray(c.gather(c.table, c.codes).astype(c.dtype, copy=False))
-        arr.flags.writeable = False
+        if name in self._deferred:
+            arr = _frozen(name, self._deferred[name](), self._size, self._frame_id)
+        else:
+            c = self._coded[name]
+            c.verify(self._valid)
+            arr = np.ascontiguousarray(c.gather(c.table, c.codes).astype(c.dtype, copy=False))
+            arr.flags.writeable = False
         self._arrays[name] = arr
         return arr
 
     def __iter__(self) -> Iterator[str]:
         yield from self._arrays
-        yield from (n for n in self._coded if n not in self._arrays)
+        yield from (n for n in (*self._coded, *self._deferred) if n not in self._arrays)
 
     def __len__(self) -> int:
-        return len(self._arrays.keys() | self._coded.keys())
+        return len(self._arrays.keys() | self._coded.keys() | self._deferred.keys())
 
     def __contains__(self, name: object) -> bool:
-        return name in self._arrays or name in self._coded
+        return name in self._arrays or name in self._coded or name in self._deferred
 
     def __repr__(self) -> str:
         return f"<channels {', '.join(self)}>"
+
+
+def _frozen(name: str, arr: AnyArray, size: tuple[int, int], frame_id: str) -> AnyArray:
+    """A read-only view of a channel's array, checked against its canonical dtype and shape:
+    the frame cannot be changed through its own arrays, and the caller's array keeps its flags."""
+    spec = get_channel(name)
+    expected = (*size, *spec.shape_suffix)
+    if arr.shape != expected or arr.dtype != spec.dtype:
+        raise ValueError(f"frame {frame_id}: channel {name!r} must be {spec.dtype} of shape "
+                         f"{expected}, found {arr.dtype} of shape {arr.shape}")
+    view = np.ascontiguousarray(arr).view()
+    view.flags.writeable = False
+    return view
 
 
 @dataclass(frozen=True, slots=True)
@@ -143,6 +165,9 @@ class Frame:
     valid: BoolArray
     meta: FrameMeta
     coded: Mapping[str, Coded] = field(default_factory=dict)
+    # Channels decoded on first access, by a function the decoder checked already (a channel
+    # that only defines validity, whose test and range check ran on its stored values).
+    deferred: Mapping[str, Callable[[], AnyArray]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         h, w = self.meta.size
@@ -158,19 +183,12 @@ class Frame:
             if c.table.ndim != 1 or c.table.shape[0] < np.iinfo(c.codes.dtype).max + 1:
                 raise ValueError(f"frame {self.id}: the code table of {name!r} must list every "
                                  f"{c.codes.dtype} code, found shape {c.table.shape}")
+        for name in self.deferred:
+            get_channel(name)
+            if name in self.channels or name in self.coded:
+                raise ValueError(f"frame {self.id}: deferred channel {name!r} must be given once")
         for name, arr in self.channels.items():
-            spec = get_channel(name)
-            expected = (h, w, *spec.shape_suffix)
-            if arr.shape != expected or arr.dtype != spec.dtype:
-                raise ValueError(
-                    f"frame {self.id}: channel {name!r} must be {spec.dtype} of shape "
-                    f"{expected}, found {arr.dtype} of shape {arr.shape}"
-                )
-            # A read-only view: the frame cannot be changed through its own arrays,
-            # and the caller's array keeps its flags.
-            view = np.ascontiguousarray(arr).view()
-            view.flags.writeable = False
-            frozen[name] = view
+            frozen[name] = _frozen(name, arr, (h, w), self.id)
         if self.valid.shape != (h, w) or self.valid.dtype != np.bool_:
             raise ValueError(
                 f"frame {self.id}: valid must be bool of shape {(h, w)}, "
@@ -178,8 +196,10 @@ class Frame:
             )
         valid = np.ascontiguousarray(self.valid).view()
         valid.flags.writeable = False
-        object.__setattr__(self, "channels", _Channels(frozen, dict(self.coded), valid))
+        object.__setattr__(self, "channels", _Channels(frozen, dict(self.coded), dict(self.deferred), valid, (h, w),
+                                                          self.id))
         object.__setattr__(self, "coded", MappingProxyType(dict(self.coded)))
+        object.__setattr__(self, "deferred", MappingProxyType(dict(self.deferred)))
         object.__setattr__(self, "valid", valid)
 
     @property

@@ -306,6 +306,19 @@ def keep_finite_stats_reference(x: np.ndarray, valid: np.ndarray) -> tuple[np.nd
     return kept, float(sel.min()) if sel.size else np.inf, float(sel.max()) if sel.size else -np.inf
 
 
+def interval_keep_reference(x: np.ndarray, valid: np.ndarray, keep: tuple[float, float],
+                            ok: tuple[float, float]) -> tuple[np.ndarray, int, float, float]:
+    """Oracle for :func:`gbuftools.kernels.interval_keep`: the new mask, the count outside
+    ``ok``, then min and max over the new mask."""
+    x = np.asarray(x, np.float32)
+    k0, k1, o0, o1 = (np.float32(v) for v in (*keep, *ok))
+    with np.errstate(invalid="ignore"):
+        kept = valid & (x > k0) & (x < k1)
+        outside = int((~((x >= o0) & (x <= o1))).sum())
+    sel = x[kept]
+    return kept, outside, float(sel.min()) if sel.size else np.inf, float(sel.max()) if sel.size else -np.inf
+
+
 def boundary_counts_reference(pred: np.ndarray, class_ids: np.ndarray, truth: np.ndarray, tolerance: int,
                               ignore: tuple[int, ...] = ()) -> np.ndarray:
     """Oracle for :func:`gbuftools.kernels.boundary_counts`: (K, 4) int64 of matched predicted,

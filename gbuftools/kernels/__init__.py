@@ -29,6 +29,7 @@ __all__ = [
     "gather_codes",
     "gather_int",
     "int_range",
+    "interval_keep",
     "keep_finite_stats",
     "masked_stats",
     "narrow_luts",
@@ -647,14 +648,33 @@ def keep_finite_stats(x: NDArray[np.float32], valid: NDArray[np.bool_], *,
     from gbuftools.kernels._scalar import keep_finite_stats as kernel
 
     flat = _flat_f32("x", x)
-    if not isinstance(valid, np.ndarray) or valid.dtype != np.bool_ or valid.shape != x.shape \
-            or not valid.flags.c_contiguous or not valid.flags.writeable:
-        raise TypeError(f"valid: expected writeable C-contiguous bool of shape {x.shape}, found "
-                        f"{getattr(valid, 'dtype', None)} {getattr(valid, 'shape', None)}")
+    _check_mask(valid, x.shape)
     parts = np.empty((_thread_count(n_threads), 2), np.float64)
     with _threads_ctx(parts.shape[0]):
         kernel(flat, valid.reshape(-1), parts)
     return float(parts[:, 0].min()), float(parts[:, 1].max())
+
+def interval_keep(x: NDArray[np.float32], valid: NDArray[np.bool_], *, keep: tuple[float, float],
+                  ok: tuple[float, float], n_threads: int | None = None) -> tuple[int, float, float]:
+    """In place, ``valid &= keep[0] < x < keep[1]``; returns how many values anywhere lie
+    outside ``[ok[0], ok[1]]`` (NaN included) and ``(min, max)`` of ``x`` over the pixels still
+    valid (inf, -inf when none), from one pass. Bounds are taken as float32."""
+    from gbuftools.kernels._scalar import interval_keep as kernel
+
+    flat = _flat_f32("x", x)
+    _check_mask(valid, x.shape)
+    parts = np.empty((_thread_count(n_threads), 3), np.float64)
+    bounds = (np.float32(keep[0]), np.float32(keep[1]), np.float32(ok[0]), np.float32(ok[1]))
+    with _threads_ctx(parts.shape[0]):
+        kernel(flat, *bounds, valid.reshape(-1), parts)
+    return int(parts[:, 0].sum()), float(parts[:, 1].min()), float(parts[:, 2].max())
+
+
+def _check_mask(valid: Any, shape: tuple[int, ...]) -> None:
+    if not isinstance(valid, np.ndarray) or valid.dtype != np.bool_ or valid.shape != shape \
+            or not valid.flags.c_contiguous or not valid.flags.writeable:
+        raise TypeError(f"valid: expected writeable C-contiguous bool of shape {shape}, found "
+                        f"{getattr(valid, 'dtype', None)} {getattr(valid, 'shape', None)}")
 
 
 def boundary_offsets(tolerance: int) -> tuple[NDArray[np.int32], NDArray[np.int32]]:

@@ -148,6 +148,41 @@ def keep_finite_stats(x: NDArray[np.float32], valid: NDArray[np.bool_], parts: N
         _span_keep_finite_stats(x[start:stop], valid[start:stop], parts[t])
 
 
+@njit(**NJIT)
+def _span_interval_keep(x: NDArray[np.float32], keep_lo: np.float32, keep_hi: np.float32, ok_lo: np.float32,
+                        ok_hi: np.float32, valid: NDArray[np.bool_], out: NDArray[np.float64]) -> None:
+    count = 0
+    lo = np.int32(0x7FFFFFFF)
+    hi = np.int32(-0x80000000)
+    bits = x.view(np.int32)
+    for i in range(x.shape[0]):
+        v = x[i]
+        b = bits[i]
+        key = b ^ ((b >> 31) & np.int32(0x7FFFFFFF))
+        # NaN fails every comparison: outside [ok_lo, ok_hi] and never kept.
+        count += np.int64(not (v >= ok_lo and v <= ok_hi))
+        take = valid[i] and v > keep_lo and v < keep_hi
+        valid[i] = take
+        lo = min(lo, key if take else np.int32(0x7FFFFFFF))
+        hi = max(hi, key if take else np.int32(-0x80000000))
+    out[0] = count
+    out[1], out[2] = _unkey(lo, hi)
+
+
+@njit(types.void(_F32_RO, types.float32, types.float32, types.float32, types.float32,
+                 types.Array(types.boolean, 1, "C"), types.Array(types.float64, 2, "C")), **PARALLEL_NJIT)
+def interval_keep(x: NDArray[np.float32], keep_lo: np.float32, keep_hi: np.float32, ok_lo: np.float32,
+                  ok_hi: np.float32, valid: NDArray[np.bool_], parts: NDArray[np.float64]) -> None:
+    """valid &= keep_lo < x < keep_hi, and per chunk t ``parts[t]`` = (values outside
+    [ok_lo, ok_hi], NaN included, anywhere; min and max of x over the pixels still valid,
+    +inf / -inf when none): the validity an op's output would give, from its input."""
+    n = x.shape[0]
+    n_chunks = parts.shape[0]
+    for t in prange(n_chunks):
+        start, stop = span(t, n, n_chunks)
+        _span_interval_keep(x[start:stop], keep_lo, keep_hi, ok_lo, ok_hi, valid[start:stop], parts[t])
+
+
 @njit(types.void(types.Array(types.int32, 1, "C", readonly=True), types.Array(types.int64, 2, "C")),
       **PARALLEL_NJIT)
 def int_range(x: NDArray[np.int32], parts: NDArray[np.int64]) -> None:

@@ -75,6 +75,11 @@ class OpSpec:
     # For ops that refuse some inputs: which elements decode accepts, element by
     # element (the same test decode applies to the whole array). None: accepts all.
     domain: Callable[[AnyArray, Mapping[str, Any]], AnyArray] | None = None
+    # For scalar ops whose output validity decides: ``keep_finite(x, params, valid)`` does
+    # ``valid &= isfinite(decode(x))`` and returns (min, max) of decode(x) over the pixels
+    # still valid (inf, -inf when none), without making decode(x); it raises OpInputError
+    # where decode would. It lets a channel that only defines validity skip its array.
+    keep_finite: Callable[[AnyArray, Mapping[str, Any], AnyArray], tuple[float, float]] | None = None
 
     def output_components(self, n: int) -> int:
         return n if self.out_components is None else self.out_components
@@ -112,7 +117,10 @@ def _unorm_domain(x: AnyArray, _: Mapping[str, Any]) -> AnyArray:
     """The elements _check_unorm accepts: finite, within [0, 1] up to its tolerance."""
     if x.dtype.kind == "u":
         return np.ones(x.shape, bool)
-    return np.isfinite(x) & (x >= -1e-3) & (x <= 1.0 + 1e-3)
+    # Compared in float64, as _check_unorm compares its min and max: float32(-1e-3) lies
+    # just below -1e-3, and a float32 comparison would accept what the check refuses.
+    v = np.asarray(x, dtype=np.float64)
+    return np.isfinite(v) & (v >= -1e-3) & (v <= 1.0 + 1e-3)
 
 
 def _codes(x: AnyArray, bits: int) -> AnyArray:
@@ -281,9 +289,10 @@ def _normalize_decode(x: AnyArray, p: Mapping[str, Any]) -> AnyArray:
                 "hold biased-XYZ normals (an octahedral encoding, such as Unreal's mobile "
                 "deferred GBufferA, or another layout)")
     # Zero vectors (cleared pixels) stay zero rather than turning into NaN; decode
-    # refuses them on valid pixels.
+    # refuses them on valid pixels. A NaN component stays NaN, so that it is reported
+    # as NaN and not as a zero normal.
     with np.errstate(invalid="ignore", divide="ignore"):
-        out = np.where(length > 0, v / np.where(length > 0, length, 1), 0)
+        out = np.where(length > 0, v / np.where(length > 0, length, 1), np.where(np.isnan(length), np.nan, 0))
     return _f32(out)
 
 
@@ -365,11 +374,43 @@ def _reversed_z_decode(x: AnyArray, p: Mapping[str, Any]) -> AnyArray:
     # A parallel kernel; tests/reference.py's numpy version is its oracle, bit for bit.
     depth, n_bad = reversed_z_depth(d, float(np.float32(p["near"])))
     if n_bad:
-        bad = ~np.isfinite(d) | (d < 0)
-        raise OpInputError(
-            f"reversed_z_to_view_depth: device depth must be finite and >= 0, found "
-            f"{int(bad.sum())} bad value(s) (e.g. {float(d[bad].flat[0])!r})")
+        _refuse_device_depth(d)
     return depth
+
+
+def _refuse_device_depth(d: AnyArray) -> None:
+    bad = ~np.isfinite(d) | (d < 0)
+    raise OpInputError(
+        f"reversed_z_to_view_depth: device depth must be finite and >= 0, found "
+        f"{int(bad.sum())} bad value(s) (e.g. {float(d[bad].flat[0])!r})")
+
+
+def _reversed_z_keep(x: AnyArray, p: Mapping[str, Any], valid: AnyArray) -> tuple[float, float]:
+    from gbuftools.kernels import interval_keep
+
+    d = np.ascontiguousarray(x, dtype=np.float32)
+    near = np.float32(p["near"])
+    # near / d is finite exactly where d lies above the largest device depth whose quotient
+    # overflows (a tiny one, or 0) and below inf; float32 division is monotone, so the depth
+    # range is near over the device depth range, reversed.
+    n_bad, lo, hi = interval_keep(d, valid, keep=(_overflowing_divisor(near), np.inf),
+                                  ok=(0.0, float(np.finfo(np.float32).max)))
+    if n_bad:
+        _refuse_device_depth(d)
+    if lo > hi:
+        return np.inf, -np.inf
+    return float(near / np.float32(hi)), float(near / np.float32(lo))
+
+
+def _overflowing_divisor(near: np.float32) -> float:
+    """The largest float32 d >= 0 for which near / d, in float32, is not finite."""
+    with np.errstate(divide="ignore", over="ignore"):
+        d = near / np.finfo(np.float32).max
+        while d > 0 and np.isfinite(near / d):
+            d = np.nextafter(d, np.float32(0))
+        while not np.isfinite(near / np.nextafter(d, np.float32(np.inf))):
+            d = np.nextafter(d, np.float32(np.inf))
+    return float(d)
 
 
 def _reversed_z_encode(x: AnyArray, p: Mapping[str, Any]) -> AnyArray:
@@ -389,6 +430,7 @@ _register(OpSpec(
     params=(Param("near", float, "near clip plane in engine units", camera_ok=True, positive=True),),
     decode=_reversed_z_decode,
     domain=lambda x, _: np.isfinite(x) & (x >= 0),
+    keep_finite=_reversed_z_keep,
     encode=_reversed_z_encode,
 ))
 
@@ -440,7 +482,31 @@ _register(OpSpec(
 
 def _far_to_inf_decode(x: AnyArray, p: Mapping[str, Any]) -> AnyArray:
     v = np.asarray(x, dtype=np.float32)
+    # +inf means no geometry; NaN and -inf mean nothing and would otherwise pass for it,
+    # since the pixel's validity is read from this very channel.
+    bad = np.isnan(v) | (v == -np.inf)
+    if bad.any():
+        _refuse_far_depth(v, p)
     return _f32(np.where(v >= np.float32(p["threshold"]), np.inf, v))
+
+
+def _refuse_far_depth(v: AnyArray, p: Mapping[str, Any]) -> None:
+    bad = np.isnan(v) | (v == -np.inf)
+    raise OpInputError(f"far_to_inf: {int(bad.sum())} depth value(s) are NaN or -inf "
+                       f"(e.g. {float(v[bad].flat[0])!r}); only +inf or values >= "
+                       f"{p['threshold']:g} mean no geometry")
+
+
+def _far_to_inf_keep(x: AnyArray, p: Mapping[str, Any], valid: AnyArray) -> tuple[float, float]:
+    from gbuftools.kernels import interval_keep
+
+    v = np.ascontiguousarray(x, dtype=np.float32)
+    # Finite output exactly below the threshold, where the output is the input.
+    n_bad, lo, hi = interval_keep(v, valid, keep=(-np.inf, float(np.float32(p["threshold"]))),
+                                  ok=(-float(np.finfo(np.float32).max), np.inf))
+    if n_bad:
+        _refuse_far_depth(v, p)
+    return lo, hi
 
 
 def _far_to_inf_encode(x: AnyArray, p: Mapping[str, Any]) -> AnyArray:
@@ -456,6 +522,8 @@ _register(OpSpec(
     in_kind=("float",), out_kind="float", in_components=1, out_components=1,
     params=(Param("threshold", float, "smallest depth that means no geometry", positive=True),),
     decode=_far_to_inf_decode,
+    domain=lambda x, _: ~(np.isnan(x) | (x == -np.inf)),
+    keep_finite=_far_to_inf_keep,
     encode=_far_to_inf_encode,
 ))
 
@@ -714,10 +782,14 @@ _register(OpSpec(
 ))
 
 
+# Values from here up do not fit uint32: casting them would wrap silently.
+_UINT32_END = 2.0**32
+
+
 def _floor_to_uint_decode(x: AnyArray, _: Mapping[str, Any]) -> AnyArray:
     v = np.asarray(x, dtype=np.float64)
-    if not np.isfinite(v).all() or (v < 0).any():
-        raise OpInputError("floor_to_uint: values must be finite and >= 0")
+    if not np.isfinite(v).all() or (v < 0).any() or (v >= _UINT32_END).any():
+        raise OpInputError("floor_to_uint: values must be finite, >= 0 and < 2^32")
     # The 1e-6 absorbs float error of a code stored as (k + 0) / K.
     return np.floor(v + 1e-6).astype(np.uint32)
 
@@ -735,17 +807,17 @@ _register(OpSpec(
     in_kind=("float",), out_kind="uint", in_components=None, out_components=None,
     params=(),
     decode=_floor_to_uint_decode,
-    domain=lambda x, _: np.isfinite(x) & (x >= 0),
+    domain=lambda x, _: np.isfinite(x) & (x >= 0) & (np.asarray(x, dtype=np.float64) < _UINT32_END),
     encode=_floor_to_uint_encode,
 ))
 
 
 def _float_to_uint_decode(x: AnyArray, _: Mapping[str, Any]) -> AnyArray:
     v = np.asarray(x, dtype=np.float64)
-    bad = ~np.isfinite(v) | (v < 0) | (v != np.round(v))
+    bad = ~np.isfinite(v) | (v < 0) | (v != np.round(v)) | (v >= _UINT32_END)
     if bad.any():
-        raise OpInputError(f"float_to_uint: {int(bad.sum())} value(s) are not non-negative "
-                           f"integers (e.g. {float(v[bad].flat[0])!r})")
+        raise OpInputError(f"float_to_uint: {int(bad.sum())} value(s) are not integers in "
+                           f"[0, 2^32) (e.g. {float(v[bad].flat[0])!r})")
     return v.astype(np.uint32)
 
 
@@ -757,7 +829,8 @@ _register(OpSpec(
     in_kind=("float",), out_kind="uint", in_components=None, out_components=None,
     params=(),
     decode=_float_to_uint_decode,
-    domain=lambda x, _: np.isfinite(x) & (x >= 0) & (x == np.round(x)),
+    domain=lambda x, _: (np.isfinite(x) & (x >= 0) & (x == np.round(x))
+                         & (np.asarray(x, dtype=np.float64) < _UINT32_END)),
     encode=_floor_to_uint_encode,
 ))
 

@@ -12,6 +12,7 @@ from gbuftools import kernels
 from gbuftools.profiles.ops import _codes
 from tests.reference import (
     classify_confusion_lut_reference,
+    interval_keep_reference,
     keep_finite_stats_reference,
     masked_stats_reference,
     reversed_z_reference,
@@ -72,6 +73,23 @@ def test_keep_finite_stats_matches_the_oracle(data: st.DataObject, n: int, threa
     want_valid, lo, hi = keep_finite_stats_reference(x, valid)
     got = valid.copy()
     assert kernels.keep_finite_stats(x, got, n_threads=threads) == (lo, hi)
+    assert np.array_equal(got, want_valid)
+
+
+_bounds = st.one_of(st.floats(-2, 2, width=32), st.sampled_from([-np.inf, np.inf, 0.0, 3.4028235e38, -3.4028235e38]))
+
+
+@settings(max_examples=150, deadline=None)
+@given(data=st.data(), n=st.integers(0, 400), threads=st.integers(1, 3), keep=st.tuples(_bounds, _bounds),
+       ok=st.tuples(_bounds, _bounds))
+def test_interval_keep_matches_the_oracle(data: st.DataObject, n: int, threads: int,
+                                          keep: tuple[float, float], ok: tuple[float, float]) -> None:
+    x = data.draw(arrays(np.float32, n, elements=st.one_of(
+        st.floats(-2, 2, width=32), st.sampled_from([np.nan, np.inf, -np.inf, 0.0, -0.0, 1e-45]))))
+    valid = data.draw(arrays(np.bool_, n))
+    want_valid, outside, lo, hi = interval_keep_reference(x, valid, keep, ok)
+    got = valid.copy()
+    assert kernels.interval_keep(x, got, keep=keep, ok=ok, n_threads=threads) == (outside, lo, hi)
     assert np.array_equal(got, want_valid)
 
 
