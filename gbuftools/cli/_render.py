@@ -46,11 +46,11 @@ def profiles(entries: list[ProfileEntry]) -> None:
     rows = []
     for e in entries:
         if e.profile is None:
-            rows.append([e.id, "BROKEN", "-", e.error or ""])
+            rows.append([e.id, e.origin, "BROKEN", "-", e.error or ""])
             continue
         p = e.profile
-        rows.append([p.id, p.engine, p.confidence, ", ".join(p.decodable)])
-    click.echo(_table(rows, ["profile", "engine", "confidence", "decodes"]))
+        rows.append([p.id, e.origin, p.engine, p.confidence, ", ".join(p.decodable)])
+    click.echo(_table(rows, ["profile", "origin", "engine", "confidence", "decodes"]))
 
 
 def profile(p: Profile) -> None:

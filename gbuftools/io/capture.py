@@ -35,6 +35,21 @@ def _template_regex(template: str, extensions: Iterable[str]) -> re.Pattern[str]
                       re.IGNORECASE)
 
 
+def _broken_link(entry: Path) -> bool:
+    """A symlink that leads nowhere (dangling, or a loop): listed, so that reading it says so
+    instead of the frame's target being reported missing."""
+    return entry.is_symlink() and not entry.exists()
+
+
+def _resolved(path: Path) -> Path:
+    try:
+        return path.resolve()
+    except (RuntimeError, OSError):
+        # A symlink loop (Python 3.11 raises RuntimeError): it leads to no file at all,
+        # so nothing outside the folder can be read through it; the read names the loop.
+        return path.parent.resolve() / path.name
+
+
 def _listing(capture: Path) -> list[str]:
     """Relative posix paths of files up to one folder deep (the two supported layouts)."""
     try:
@@ -45,15 +60,37 @@ def _listing(capture: Path) -> list[str]:
     for entry in top:
         if entry.name.startswith("."):
             continue
-        if entry.is_file():
+        if entry.is_file() or _broken_link(entry):
             out.append(entry.name)
         elif entry.is_dir():
             try:
                 out.extend(f"{entry.name}/{sub.name}" for sub in entry.iterdir()
-                           if sub.is_file() and not sub.name.startswith("."))
+                           if (sub.is_file() or _broken_link(sub)) and not sub.name.startswith("."))
             except OSError:
                 continue
     return out
+
+
+_UNSAFE_IN_ID = re.compile(r"[/\\\x00-\x1f\x7f]")
+
+
+def check_frame_id(frame_id: str, path: Path) -> None:
+    """Refuse a frame id that is not one plain file-name part.
+
+    Outputs are named after the frame (``<out>/<frame>.exr``, ``images/<frame>.png``)
+    and its final image and label image are looked up by it, so an id holding a path
+    separator (``/``, or Windows' ``\\``), a NUL or other control character, or one that
+    is empty, ``.``, ``..`` or hidden (a leading dot) could name a file outside the
+    capture or the output folder, or one that a listing skips.
+    """
+    if not frame_id or frame_id.startswith("."):
+        why = "is empty" if not frame_id else "starts with a dot (it would name '.', '..' or a hidden file)"
+    elif (bad := _UNSAFE_IN_ID.search(frame_id)) is not None:
+        why = f"holds the character {bad.group()!r}, a path separator or control character"
+    else:
+        return
+    raise CaptureError(f"{path}: frame {frame_id!r}: the frame id {why}; output files are named after "
+                       "the frame, so gbuftools refuses it (rename the file or folder)")
 
 
 def find_frames(capture: Path, targets: dict[str, tuple[str, ...]], extensions: tuple[str, ...],
@@ -87,9 +124,10 @@ def find_frames(capture: Path, targets: dict[str, tuple[str, ...]], extensions: 
     for frame_id, files in hits.items():
         if not any(t in files for t in needed):
             continue
+        check_frame_id(frame_id, next(iter(files.values())))
         for path in files.values():
             # A link may point anywhere; only files inside the capture folder are read.
-            real = path.resolve()
+            real = _resolved(path)
             if not real.is_relative_to(root):
                 raise CaptureError(f"{path}: frame {frame_id}: a symlink to {real}, outside the capture folder "
                                    f"{root}; gbuftools reads only files inside it (copy the file in instead)")
