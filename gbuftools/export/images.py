@@ -12,7 +12,7 @@ from gbuftools._typing import AnyArray
 from gbuftools.errors import CaptureError
 from gbuftools.frame import Frame
 from gbuftools.io import pick_target, read_image_file
-from gbuftools.io.capture import FrameFiles
+from gbuftools.io.capture import FrameFiles, refuse_outside
 from gbuftools.profiles import OPS, Profile
 
 TONEMAP = "reinhard"
@@ -41,6 +41,7 @@ def find_image(profile: Profile, frame: FrameFiles, capture: Path) -> Path | Non
         for ext in spec.extensions:
             for candidate in (capture / f"{stem}.{ext}", capture / f"{stem}.{ext.upper()}"):
                 if candidate.is_file():
+                    refuse_outside(candidate, capture.resolve(), frame.frame_id)
                     return candidate
     return None
 

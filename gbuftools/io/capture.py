@@ -71,6 +71,15 @@ def _listing(capture: Path) -> list[str]:
     return out
 
 
+def refuse_outside(path: Path, root: Path, frame_id: str) -> None:
+    """Refuse a frame's file whose symlink leads outside the capture folder ``root`` (resolved):
+    a link may point anywhere, and only files inside the capture folder are read."""
+    real = _resolved(path)
+    if not real.is_relative_to(root):
+        raise CaptureError(f"{path}: frame {frame_id}: a symlink to {real}, outside the capture folder "
+                           f"{root}; gbuftools reads only files inside it (copy the file in instead)")
+
+
 _UNSAFE_IN_ID = re.compile(r"[/\\\x00-\x1f\x7f]")
 
 
@@ -126,11 +135,7 @@ def find_frames(capture: Path, targets: dict[str, tuple[str, ...]], extensions: 
             continue
         check_frame_id(frame_id, next(iter(files.values())))
         for path in files.values():
-            # A link may point anywhere; only files inside the capture folder are read.
-            real = _resolved(path)
-            if not real.is_relative_to(root):
-                raise CaptureError(f"{path}: frame {frame_id}: a symlink to {real}, outside the capture folder "
-                                   f"{root}; gbuftools reads only files inside it (copy the file in instead)")
+            refuse_outside(path, root, frame_id)
         first = files[next(t for t in needed if t in files)]
         folder = first.parent
         frames.append(FrameFiles(frame_id, files, tuple(t for t in needed if t not in files), folder))

@@ -163,8 +163,6 @@ def test_symlinks_that_stay_inside_the_capture_are_read(tmp_path: Path, cap: Pat
     assert sorted(p.name for p in (tmp_path / "out").glob("*.exr")) == ["frame0000.exr", "frame0012.exr"]
 
 
-@pytest.mark.xfail(strict=True, reason="export/images.py find_image reads the [image] file without the "
-                                       "capture's symlink check (io/capture.py find_frames has one)")
 def test_a_final_image_linked_outside_the_capture_is_refused(tmp_path: Path, cap: Path) -> None:
     secret = _outside_copy(tmp_path, "FinalImage.png")
     link = cap / "frame0012" / "FinalImage.png"
