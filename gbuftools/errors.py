@@ -35,6 +35,10 @@ class NoMatchingProfileError(CaptureError):
     """No profile matches a capture folder; the message lists every candidate and why."""
 
 
+class SchedulerError(GbufError, ConnectionError):
+    """A Dask scheduler cannot be reached, or the cluster went away or kept losing workers during a run."""
+
+
 class GbufWarning(UserWarning):
     """Base of the warnings gbuftools emits."""
 

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import contextlib
+import dataclasses
+import itertools
 import json
 import logging
 import os
@@ -41,7 +43,24 @@ from gbuftools.errors import (
 from gbuftools.frame import Frame
 from gbuftools.io import read_label_image, read_raw, write_bytes_atomic, write_exr, write_image
 from gbuftools.io.capture import FrameFiles, camera_for, find_frames
-from gbuftools.metrics import DEFAULT_BOUNDARY_TOLERANCE, boundary_counts
+from gbuftools.manifest import (
+    MANIFEST,
+    STAGING_PREFIX,
+    Journal,
+    RunState,
+    check_settings,
+    input_facts,
+    inputs_unchanged,
+    journal_for,
+    load_state,
+    make_settings,
+    output_facts,
+    outputs_intact,
+    remove_stale,
+    signals_deferred,
+    write_manifest,
+)
+from gbuftools.metrics import DEFAULT_BOUNDARY_TOLERANCE, BoundaryCounts, Confusion, boundary_counts
 from gbuftools.profiles import OPS, Profile, discover, load_profile
 from gbuftools.report import FrameResult, Report
 from gbuftools.rules import RuleSet
@@ -229,7 +248,8 @@ def warm_up() -> None:
 def evaluate_dir(path: str | Path, *, profile: Profile | str, rules: RuleSet, gt_dir: str | Path | None = None,
                  camera: Mapping[str, float] | None = None, progress: Progress | None = None,
                  boundary_tolerance: int | None = DEFAULT_BOUNDARY_TOLERANCE, fail_fast: bool = False,
-                 jobs: int | None = 1) -> Report:
+                 jobs: int | None = 1, manifest: str | Path | None = None, resume: bool = False,
+                 overwrite: bool = False, scheduler: str | None = None) -> Report:
     """Score every frame of a capture against its ground truth.
 
     Truth comes from the rules' ``[ground_truth]`` channel, or from label
@@ -241,7 +261,14 @@ def evaluate_dir(path: str | Path, *, profile: Profile | str, rules: RuleSet, gt
 
     ``jobs`` processes score the frames (None: one per core for a capture long enough to
     repay starting them, see :func:`resolve_jobs`); results come in frame order and are the
-    same at any ``jobs``, except the timing fields.
+    same at any ``jobs``, except the timing fields. With ``scheduler`` (a Dask scheduler's
+    address) the cluster's workers score them instead (see :func:`map_frames`).
+
+    With ``manifest`` (a path, see :func:`report_manifest`), each frame's result is journaled
+    beside it as it comes and compacted into it at the end, so a killed run can be finished:
+    ``resume`` takes the frames done and unchanged from it and scores the rest, giving the
+    report of an uninterrupted run except the timing fields. An existing manifest is refused
+    unless ``resume`` or ``overwrite`` is given.
     """
     profile = _profile(profile)
     gt = Path(gt_dir) if gt_dir is not None else None
@@ -250,20 +277,34 @@ def evaluate_dir(path: str | Path, *, profile: Profile | str, rules: RuleSet, gt
     if gt is not None and not gt.is_dir():
         raise CaptureError(f"{gt}: ground-truth folder not found")
     cap = open_capture(path, profile, channels=rules_channels(rules, gt_dir=gt), camera=camera)
+    names = class_names(rules)
     results = []
     failed = []
-    job = ("score", rules, gt, boundary_tolerance)
-    for frame_id, result, error in map_frames(cap, job, resolve_jobs(jobs, cap)):
-        if result is not None:
-            results.append(result)
-        else:
-            if fail_fast:
-                raise error
-            log.warning("frame %s failed: %s", frame_id, error)
-            failed.append((frame_id, str(error)))
-        if progress:
-            progress(frame_id)
-    names = class_names(rules)
+    if manifest is None:
+        job: tuple[Any, ...] = ("score", rules, gt, boundary_tolerance)
+        for frame_id, result, error in map_frames(cap, job, resolve_jobs(jobs, cap), scheduler=scheduler):
+            if result is not None:
+                results.append(result)
+            else:
+                if fail_fast:
+                    raise error
+                log.warning("frame %s failed: %s", frame_id, error)
+                failed.append((frame_id, str(error)))
+            if progress:
+                progress(frame_id)
+    else:
+        run = make_settings("evaluate", profile=profile, rules=rules, options={
+            "camera": dict(sorted((camera or {}).items())), "ground_truth": str(gt) if gt else None,
+            "boundary_tolerance": boundary_tolerance})
+        state, _, _ = _run_frames(cap, Path(manifest), run, ("score", rules, gt, boundary_tolerance, True), gt=gt,
+                                  overwrite=overwrite, resume=resume, fail_fast=fail_fast, progress=progress,
+                                  jobs=jobs, scheduler=scheduler)
+        for frame in cap.frames:
+            record = state.frames[frame.frame_id]
+            if record["status"] == "done":
+                results.append(_result_from_doc(frame.frame_id, record["result"], names))
+            else:
+                failed.append((frame.frame_id, record["error"]))
     scored = tuple(i + 1 for i, c in enumerate(rules.classes) if not c.ignore_in_eval)
     return Report(
         frames=tuple(results), class_names=names, class_ids=(0, *(c.id for c in rules.classes)),
@@ -274,6 +315,27 @@ def evaluate_dir(path: str | Path, *, profile: Profile | str, rules: RuleSet, gt
                 f"channel {rules.ground_truth.channel}" if rules.ground_truth else None},
         failed=tuple(failed),
     )
+
+
+def report_manifest(report: Path) -> Path:
+    """The manifest of an evaluation whose report goes to ``report``: ``<stem>.gbuf-manifest.json`` beside it."""
+    return report.with_name(f"{report.stem}.{MANIFEST}")
+
+
+def _result_doc(result: FrameResult) -> dict[str, Any]:
+    return {"confusion": result.confusion.counts.tolist(), "ignored_pixels": int(result.confusion.ignored),
+            "timing": dict(result.timing),
+            "boundary": None if result.boundary is None else
+            {"counts": result.boundary.counts.tolist(), "tolerance": int(result.boundary.tolerance)}}
+
+
+def _result_from_doc(frame_id: str, doc: Mapping[str, Any], names: tuple[str, ...]) -> FrameResult:
+    boundary = doc.get("boundary")
+    return FrameResult(frame_id, Confusion(np.array(doc["confusion"], dtype=np.int64), names,
+                                           int(doc["ignored_pixels"])), dict(doc.get("timing", {})),
+                       None if boundary is None else
+                       BoundaryCounts(np.array(boundary["counts"], dtype=np.int64).reshape(len(names), 4), names,
+                                      int(boundary["tolerance"])))
 
 
 # Starting a worker process (imports, kernel cache) costs about a second; below this many
@@ -313,35 +375,110 @@ def _worker_task(index: int) -> tuple[str, Any, CaptureError | None]:
     return _WORKER["task"](_WORKER["capture"], _WORKER["job"], index)
 
 
+def _frame_inputs(cap: Capture, frame: FrameFiles, gt: Path | None = None) -> list[Path]:
+    """The files a frame's outputs depend on: the targets read, the camera files and its label image."""
+    _, targets = cap._plan(frame)
+    paths = [frame.files[t] for t in targets if t in frame.files]
+    cameras = [cap.path / "camera.json", frame.folder / "camera.json", cap.path / f"{frame.frame_id}_camera.json"]
+    paths += [p for p in cameras if p.is_file()]
+    if gt is not None:
+        with contextlib.suppress(CaptureError):
+            paths.append(label_file(gt, frame.frame_id))
+    return sorted(set(paths))
+
+
+def _hash_inputs(cap: Capture, frame: FrameFiles, gt: Path | None = None) -> dict[str, dict[str, Any]]:
+    try:
+        return input_facts(cap.path, _frame_inputs(cap, frame, gt))
+    except GbufError:
+        raise
+    except OSError as err:
+        raise CaptureError(f"{err.filename or cap.path}: frame {frame.frame_id}: cannot read the file to record "
+                           f"it in the manifest: {err.strerror or err}") from err
+
+
+def _stage(staging: Path, name: str, frame_id: str, write: Callable[[Path], None]) -> dict[str, Any]:
+    """Write one output of a frame into the staging folder and return its size and content hash.
+
+    A failure to write (a full disk, a lost permission) is no fault of the frame: it is an
+    OutputError naming the file in the output folder, and it ends the run."""
+    path = staging / name
+    try:
+        write(path)
+        return output_facts(path)
+    except (OSError, RuntimeError) as err:  # OpenEXR reports a failed write as RuntimeError
+        reason = err.strerror if isinstance(err, OSError) and err.strerror else str(err)
+        raise OutputError(f"{staging.parent / name}: cannot write frame {frame_id}: {reason}") from err
+
+
 def _frame_task(cap: Capture, job: tuple[Any, ...], index: int) -> tuple[str, Any, CaptureError | None]:
-    """One frame of a job: ("score", rules, gt_dir, tolerance) returns its FrameResult;
-    ("decode", staging) and ("segment", staging, rules) write its files into the staging
-    folder (on the output's file system, so a worker writes them where the run moves them)."""
+    """One frame of a job. ("score", rules, gt_dir, tolerance) returns its FrameResult, and with a
+    fifth item True (FrameResult, its inputs' facts, seconds spent hashing them). ("decode", staging)
+    and ("segment", staging, rules) write its files into the staging folder (on the output's file
+    system, so a worker writes them where the run moves them) and return its manifest record's
+    inputs, outputs and per-stage seconds. A CaptureError is the frame's failure; a failed write
+    raises OutputError, which ends the run."""
     kind, *args = job
     frame = cap.frames[index]
     try:
         if kind == "score":
-            rules, gt, tolerance = args
-            return frame.frame_id, score_frame(cap, frame, rules, gt_dir=gt, boundary_tolerance=tolerance)[2], None
+            rules, gt, tolerance, *record = args
+            result = score_frame(cap, frame, rules, gt_dir=gt, boundary_tolerance=tolerance)[2]
+            if not (record and record[0]):
+                return frame.frame_id, result, None
+            t0 = time.perf_counter()
+            facts = _hash_inputs(cap, frame, gt)
+            return frame.frame_id, (result, facts, time.perf_counter() - t0), None
+        staging = args[0]
+        seconds: dict[str, float] = {}
+        decoded = cap.read(frame, seconds)
+        writes: dict[str, Callable[[Path], None]]
         if kind == "decode":
-            write_exr(args[0] / f"{frame.frame_id}.exr", frame_to_exr_channels(cap.read(frame)))
+            channels = frame_to_exr_channels(decoded)
+            writes = {f"{frame.frame_id}.exr": lambda p: write_exr(p, channels)}
         else:
-            staging, rules = args
-            decoded = cap.read(frame)
+            rules = args[1]
+            t0 = time.perf_counter()
             label_map, _ = classify(decoded, rules)
-            write_image(staging / f"{frame.frame_id}.png", label_map.labels)
-            write_image(staging / f"{frame.frame_id}_preview.png", preview(decoded, label_map, rules))
-        return frame.frame_id, True, None
+            overlay = preview(decoded, label_map, rules)
+            seconds["classify"] = time.perf_counter() - t0
+            writes = {f"{frame.frame_id}.png": lambda p: write_image(p, label_map.labels),
+                      f"{frame.frame_id}_preview.png": lambda p: write_image(p, overlay)}
+        t0 = time.perf_counter()
+        outputs = {name: _stage(staging, name, frame.frame_id, write) for name, write in writes.items()}
+        t1 = time.perf_counter()
+        inputs = _hash_inputs(cap, frame)
+        seconds["write"] = t1 - t0
+        seconds["hash_inputs"] = time.perf_counter() - t1
+        return frame.frame_id, {"inputs": inputs, "outputs": outputs, "seconds": seconds}, None
     except CaptureError as err:
         return frame.frame_id, None, err
 
 
-def map_frames(capture: Capture, job: tuple[Any, ...], jobs: int,
-               task: FrameTask | None = None) -> Iterator[tuple[str, Any, CaptureError | None]]:
+def map_frames(capture: Capture, job: tuple[Any, ...], jobs: int, task: FrameTask | None = None, *,
+               scheduler: str | None = None) -> Iterator[tuple[str, Any, CaptureError | None]]:
     """``task(capture, job, i)`` for every frame i, in ``jobs`` processes: (frame id, result or
     None, its error or None), in frame order. ``task`` must be a module-level function (the
-    workers import it); by default the score / decode / segment tasks of this module."""
+    workers import it); by default the score / decode / segment tasks of this module.
+
+    With ``scheduler`` (a Dask scheduler's address, e.g. ``tcp://host:8786``) the cluster's
+    workers run the frames instead and ``jobs`` is ignored: see :mod:`gbuftools.distributed`.
+    The capture and any paths in ``job`` must be on a file system the workers share."""
     task = task or _frame_task
+    if scheduler is not None:
+        from dataclasses import replace
+
+        from gbuftools.distributed import map_tasks
+
+        # A worker runs in a folder of its own: it gets every path absolute (the jobs hold
+        # theirs, output and label folders, as top-level items).
+        capture = replace(capture, path=capture.path.absolute(), frames=tuple(
+            replace(f, files={t: p.absolute() for t, p in f.files.items()}, folder=f.folder.absolute())
+            for f in capture.frames))
+        job = tuple(item.absolute() if isinstance(item, Path) else item for item in job)
+        yield from map_tasks(scheduler, task, (capture, job), [f.frame_id for f in capture.frames],
+                             setup=warm_up, where=str(capture.path))
+        return
     if jobs == 1:
         warm_up()
         for i in range(len(capture.frames)):
@@ -411,42 +548,216 @@ def write_report(report: Report, path: Path, *, overwrite: bool = False) -> None
 
 class Written(list[Path]):
     """The files a run wrote, in order; ``frames`` is how many frames the run had, and
-    ``failed`` lists (frame id, error) of those it skipped because they could not be read."""
+    ``failed`` lists (frame id, error) of those it skipped because they could not be read.
+    ``kept`` names the frames a resumed run found done and unchanged, ``redone`` the others."""
 
-    def __init__(self, paths: Iterable[Path], frames: int, failed: list[tuple[str, str]]) -> None:
+    def __init__(self, paths: Iterable[Path], frames: int, failed: list[tuple[str, str]],
+                 kept: tuple[str, ...] = (), redone: tuple[str, ...] = ()) -> None:
         super().__init__(paths)
         self.frames = frames
         self.failed = failed
+        self.kept = kept
+        self.redone = redone
 
 
-def _write_frames(cap: Capture, job: tuple[Any, ...], jobs: int | None, files: Callable[[FrameFiles], list[str]],
-                  skipped: set[str], failed: list[tuple[str, str]], fail_fast: bool,
-                  progress: Progress | None) -> None:
-    """Write every frame's files (in ``jobs`` processes); a frame that fails with a
-    CaptureError is logged, its files are marked skipped and the run goes on, unless
-    ``fail_fast``."""
+# Per-stage seconds a manifest's summary averages over the frames done.
+_STAGES = ("read", "decode", "classify", "classify_score", "write", "hash_inputs")
+
+
+def _summary(state: RunState) -> dict[str, Any]:
+    done = [r for r in state.frames.values() if r.get("status") == "done"]
+    stages = [s for s in _STAGES if any(s in r.get("seconds", {}) for r in done)]
+    return {"seconds_per_frame": {s: sum(r["seconds"].get(s, 0.0) for r in done) / len(done) for s in stages}
+            if done else {}}
+
+
+def _kept_frames(cap: Capture, state: RunState, folder: Path, files: Callable[[FrameFiles], list[str]],
+                 gt: Path | None) -> dict[str, dict[str, Any]]:
+    """Frames of an earlier run that need no redoing: done, inputs unchanged, outputs intact."""
+    kept = {}
+    for frame in cap.frames:
+        record = state.frames.get(frame.frame_id)
+        if record is None or record.get("status") != "done":
+            continue
+        now = inputs_unchanged(record.get("inputs", {}), cap.path, _frame_inputs(cap, frame, gt))
+        outputs = record.get("outputs", {})
+        if now is None or sorted(outputs) != sorted(files(frame)) or not outputs_intact(outputs, folder):
+            continue
+        kept[frame.frame_id] = {**record, "inputs": now}
+    return kept
+
+
+def _drop_vanished(folder: Path, state: RunState, current: set[str]) -> None:
+    """Frames gone from the capture leave the manifest; their outputs are deleted when they are
+    still the files the manifest recorded (a file changed since is left alone)."""
+    for frame_id, record in state.frames.items():
+        if frame_id in current:
+            continue
+        removed = []
+        for name, facts in record.get("outputs", {}).items():
+            path = folder / name
+            if Path(name).name == name and path.is_file() and outputs_intact({name: facts}, folder):
+                try:
+                    path.unlink()
+                except OSError as err:
+                    raise OutputError(f"{path}: cannot remove the output of frame {frame_id}, which is gone from "
+                                      f"the capture: {err.strerror or err}") from err
+                removed.append(name)
+        log.info("frame %s is gone from the capture: dropped from the manifest%s", frame_id,
+                 f", removed {', '.join(removed)}" if removed else "")
+
+
+def _commit(staging: Path, folder: Path, name: str) -> None:
+    try:
+        (staging / name).replace(folder / name)
+    except OSError as err:
+        raise OutputError(f"{folder / name}: cannot move the finished file into place: {err.strerror or err}") from err
+
+
+def _run_frames(cap: Capture, manifest: Path, run: dict[str, Any], job: tuple[Any, ...], *,
+                files: Callable[[FrameFiles], list[str]] | None = None, aggregates: Mapping[str, bytes] | None = None,
+                gt: Path | None = None, overwrite: bool, resume: bool, fail_fast: bool,
+                progress: Progress | None, jobs: int | None,
+                scheduler: str | None = None) -> tuple[RunState, list[tuple[str, str]], tuple[str, ...]]:
+    """Run a job over the frames, committing each as it comes: its files move from staging into
+    the manifest's folder and its record is appended to the journal, in frame order. At the end
+    (or on an error or signal, as far as the disk allows) the journal is compacted into the
+    manifest. ``files`` names a frame's outputs (None: the job writes none, as scoring);
+    ``aggregates`` are files written whole at the end. ``resume`` keeps the frames done and
+    unchanged; without ``resume`` or ``overwrite`` an earlier run or existing outputs are refused."""
+    if overwrite and resume:
+        raise OutputError(f"{manifest.parent}: overwrite and resume exclude each other: overwrite redoes every "
+                          "frame, resume keeps the frames already done")
+    folder, journal_path = manifest.parent, journal_for(manifest)
+    frame_files = files or (lambda frame: [])
+    aggregates = dict(aggregates or {})
+    if files is None and not folder.is_dir():
+        # A report's folder is the user's to make, as for the report itself.
+        raise OutputError(f"{folder}: folder not found, for the report's manifest {manifest.name}")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise OutputError(f"{folder}: cannot create the output folder: {err.strerror or err}") from err
+    state = None if overwrite else load_state(manifest, journal_path)
+    if not (overwrite or resume):
+        clash = [n for f in cap.frames for n in frame_files(f)] + list(aggregates)
+        clash = [n for n in clash if (folder / n).exists()]
+        hint = " or --resume to redo only the frames not done or changed" if state is not None else ""
+        if clash:
+            raise OutputExistsError(f"{folder}: {len(clash)} output file(s) exist already (e.g. {clash[0]}); "
+                                    f"pass --overwrite to replace them{hint}")
+        if state is not None:
+            done = sum(r.get("status") == "done" for r in state.frames.values())
+            raise OutputExistsError(f"{manifest}: an earlier run is recorded here ({done} frame(s) done); pass "
+                                    "--resume to finish it or --overwrite to redo it")
+    if state is not None:
+        check_settings(manifest, state.settings, run)
+    remove_stale(folder, [manifest.name, *aggregates])
+    kept = {} if state is None else _kept_frames(cap, state, folder, frame_files, gt)
+    if state is not None:
+        _drop_vanished(folder, state, set(cap.frame_ids()))
+        log.info("resume: %d of %d frame(s) are done and unchanged and are kept; %d to do", len(kept),
+                 len(cap.frames), len(cap.frames) - len(kept))
+    new = RunState(run, dict(kept))
+    order = cap.frame_ids()
+    where = str(cap.path)
+    if not resume:
+        # An earlier run's journal must not outlive the manifest it belongs to.
+        with contextlib.suppress(FileNotFoundError):
+            journal_path.unlink()
+    write_manifest(manifest, new, order, capture=where)
+    journal = Journal(journal_path, run)
+    staging = folder / f"{STAGING_PREFIX}{secrets.token_hex(4)}"
+    failed: list[tuple[str, str]] = []
     by_id = {f.frame_id: f for f in cap.frames}
-    for frame_id, _, error in map_frames(cap, job, resolve_jobs(jobs, cap)):
-        if error is not None:
-            if fail_fast:
-                raise error
-            log.warning("frame %s failed: %s", frame_id, error)
-            failed.append((frame_id, str(error)))
-            skipped.update(files(by_id[frame_id]))
+    try:
+        if files is not None:
+            try:
+                staging.mkdir()
+            except OSError as err:
+                raise OutputError(f"{staging}: cannot create the staging folder: {err.strerror or err}") from err
         if progress:
-            progress(frame_id)
+            for frame_id in kept:
+                progress(frame_id)
+        todo = dataclasses.replace(cap, frames=tuple(f for f in cap.frames if f.frame_id not in kept))
+        task_job = job if files is None else (job[0], staging, *job[1:])
+        processes = resolve_jobs(jobs, todo) if todo.frames and scheduler is None else 1
+        # Nothing to redo starts no worker.
+        results = map_frames(todo, task_job, processes, scheduler=scheduler) if todo.frames else (r for r in ())
+        # Closed on the way out, so the workers have stopped before staging is removed.
+        with contextlib.closing(results):  # type: ignore[type-var]
+            # The first result comes once the workers have started: a signal is held till then.
+            with signals_deferred() if processes > 1 else contextlib.nullcontext():
+                head = list(itertools.islice(results, 1))
+            for frame_id, result, error in itertools.chain(head, results):
+                if error is not None:
+                    if fail_fast:
+                        raise error
+                    log.warning("frame %s failed: %s", frame_id, error)
+                    failed.append((frame_id, str(error)))
+                    record: dict[str, Any] = {"frame": frame_id, "status": "failed", "error": str(error)}
+                    for name in frame_files(by_id[frame_id]):
+                        with contextlib.suppress(FileNotFoundError):
+                            (staging / name).unlink()
+                elif files is None:
+                    score, facts, hashing = result
+                    record = {"frame": frame_id, "status": "done", "inputs": facts, "result": _result_doc(score),
+                              "seconds": {**score.timing, "hash_inputs": hashing}}
+                else:
+                    for name in result["outputs"]:
+                        _commit(staging, folder, name)
+                    record = {"frame": frame_id, "status": "done", **result}
+                journal.append(record)
+                new.frames[frame_id] = record
+                if progress:
+                    progress(frame_id)
+        for name, data in aggregates.items():
+            try:
+                write_bytes_atomic(folder / name, data)
+            except OSError as err:
+                raise OutputError(f"{folder / name}: cannot write: {err.strerror or err}") from err
+            new.files[name] = output_facts(folder / name)
+        new.complete = True
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        journal.close()
+        # Keep the journal unless its records are safely in the manifest (a full disk may refuse it).
+        with contextlib.suppress(OutputError):
+            write_manifest(manifest, new, order, capture=where, summary=_summary(new))
+            journal.remove()
+        raise
+    shutil.rmtree(staging, ignore_errors=True)
+    journal.close()
+    write_manifest(manifest, new, order, capture=where, summary=_summary(new))
+    journal.remove()
+    return new, failed, tuple(kept)
+
+
+def _written(folder: Path, cap: Capture, state: RunState, files: Callable[[FrameFiles], list[str]],
+             failed: list[tuple[str, str]], aggregates: Iterable[str] = (), kept: Iterable[str] = ()) -> Written:
+    done = [f for f in cap.frames if state.frames[f.frame_id].get("status") == "done"]
+    kept_ids = tuple(kept)
+    return Written([*(folder / n for f in done for n in files(f)), *(folder / a for a in aggregates)],
+                   len(cap.frames), failed, kept_ids,
+                   tuple(f.frame_id for f in cap.frames if f.frame_id not in kept_ids))
 
 
 def decode_dir(path: str | Path, out: str | Path, *, profile: Profile,
                camera: Mapping[str, float] | None = None, overwrite: bool = False,
-               progress: Progress | None = None, fail_fast: bool = False, jobs: int | None = 1) -> Written:
+               progress: Progress | None = None, fail_fast: bool = False, jobs: int | None = 1,
+               resume: bool = False, scheduler: str | None = None) -> Written:
     """Decode every frame to ``<out>/<frame>.exr`` with canonical channel names.
 
     Scalars are stored under their names (``roughness``), colours as
     ``base_color.R/G/B``, vectors as ``normal.X/Y/Z``, integer channels as UINT
     and the valid mask as a UINT channel ``valid``. A frame that cannot be read is
-    skipped and listed in the result's ``failed`` (``fail_fast``: raise at the first,
-    and write nothing).
+    skipped and listed in the result's ``failed`` (``fail_fast``: raise at the first;
+    the frames before it stay written).
+
+    Each frame's file is moved into ``out`` as soon as it is written and recorded in
+    ``out/gbuf-manifest.json`` (through a journal, see :mod:`gbuftools.manifest`), so a killed
+    run keeps its finished frames and ``resume`` redoes only the rest. With ``scheduler`` (a
+    Dask scheduler's address) the cluster's workers do the frames (see :func:`map_frames`).
     """
     cap = open_capture(path, profile, camera=camera)
     out = Path(out)
@@ -454,12 +765,11 @@ def decode_dir(path: str | Path, out: str | Path, *, profile: Profile,
     def files(frame: FrameFiles) -> list[str]:
         return [f"{frame.frame_id}.exr"]
 
-    names = [n for f in cap.frames for n in files(f)]
-    skipped: set[str] = set()
-    failed: list[tuple[str, str]] = []
-    with staged_output(out, names, overwrite=overwrite, skipped=skipped) as staging:
-        _write_frames(cap, ("decode", staging), jobs, files, skipped, failed, fail_fast, progress)
-    return Written([out / n for n in names if n not in skipped], len(cap.frames), failed)
+    run = make_settings("decode", profile=profile, options={"camera": dict(sorted((camera or {}).items()))})
+    state, failed, kept = _run_frames(cap, out / MANIFEST, run, ("decode",), files=files, overwrite=overwrite,
+                                      resume=resume, fail_fast=fail_fast, progress=progress, jobs=jobs,
+                                      scheduler=scheduler)
+    return _written(out, cap, state, files, failed, (), kept)
 
 
 def frame_to_exr_channels(frame: Frame) -> dict[str, AnyArray]:
@@ -506,11 +816,14 @@ def classes_document(rules: RuleSet) -> dict[str, Any]:
 
 def segment_dir(path: str | Path, out: str | Path, *, profile: Profile, rules: RuleSet,
                 camera: Mapping[str, float] | None = None, overwrite: bool = False,
-                progress: Progress | None = None, fail_fast: bool = False, jobs: int | None = 1) -> Written:
+                progress: Progress | None = None, fail_fast: bool = False, jobs: int | None = 1,
+                resume: bool = False, scheduler: str | None = None) -> Written:
     """Write ``<frame>.png`` (16-bit class ids), ``<frame>_preview.png`` and ``classes.json``.
 
     A frame that cannot be read is skipped and listed in the result's ``failed``
-    (``fail_fast``: raise at the first, and write nothing)."""
+    (``fail_fast``: raise at the first; the frames before it stay written). Frames are
+    committed one by one and recorded in ``out/gbuf-manifest.json`` as for :func:`decode_dir`,
+    so ``resume`` finishes a killed run; ``scheduler`` as for :func:`decode_dir`."""
     wanted = list(rules.channels)
     if "base_color" in profile.channels:
         wanted.append("base_color")
@@ -520,15 +833,13 @@ def segment_dir(path: str | Path, out: str | Path, *, profile: Profile, rules: R
     def files(frame: FrameFiles) -> list[str]:
         return [f"{frame.frame_id}.png", f"{frame.frame_id}_preview.png"]
 
-    names = [n for f in cap.frames for n in files(f)]
-    names.append("classes.json")
-    skipped: set[str] = set()
-    failed: list[tuple[str, str]] = []
-    with staged_output(out, names, overwrite=overwrite, skipped=skipped) as staging:
-        _write_frames(cap, ("segment", staging, rules), jobs, files, skipped, failed, fail_fast, progress)
-        write_bytes_atomic(staging / "classes.json",
-                           (json.dumps(classes_document(rules), indent=2) + "\n").encode())
-    return Written([out / n for n in names if n not in skipped], len(cap.frames), failed)
+    run = make_settings("segment", profile=profile, rules=rules,
+                        options={"camera": dict(sorted((camera or {}).items()))})
+    aggregates = {"classes.json": (json.dumps(classes_document(rules), indent=2) + "\n").encode()}
+    state, failed, kept = _run_frames(cap, out / MANIFEST, run, ("segment", rules), files=files,
+                                      aggregates=aggregates, overwrite=overwrite, resume=resume,
+                                      fail_fast=fail_fast, progress=progress, jobs=jobs, scheduler=scheduler)
+    return _written(out, cap, state, files, failed, aggregates, kept)
 
 
 def match_profile(path: str | Path) -> Profile:
@@ -632,6 +943,7 @@ __all__ = [
     "match_profile",
     "open_capture",
     "preview",
+    "report_manifest",
     "score_frame",
     "segment_dir",
     "staged_output",

@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -99,3 +100,55 @@ fail_fast_option = click.option("--fail-fast", is_flag=True,
 jobs_option = click.option("-j", "--jobs", type=click.IntRange(min=1), default=None,
                            help="Worker processes (default: one per core when the capture has at least 8 frames "
                                 "per core, else this process with a kernel thread per core).")
+
+resume_option = click.option("--resume", is_flag=True,
+                             help="Finish an earlier (killed or failed) run into the same output: keep the frames its "
+                                  "manifest records as done whose inputs and outputs are unchanged, redo the rest.")
+
+
+def check_resume(resume: bool, overwrite: bool) -> None:
+    """--resume keeps finished frames and --overwrite redoes them: asking for both is a usage error (exit 2)."""
+    if resume and overwrite:
+        raise click.UsageError("--resume and --overwrite exclude each other: --resume keeps the frames already done, "
+                               "--overwrite redoes every frame")
+
+
+@contextlib.contextmanager
+def exit_on_signal(ctx: click.Context) -> Iterator[None]:
+    """Run the block so that SIGINT and SIGTERM end it cleanly (the pipeline removes its staging
+    folder and leaves a consistent journal), then exit 130 or 143 with what to do next."""
+    import logging
+
+    from gbuftools.manifest import Interrupted, interruptible
+
+    try:
+        with interruptible():
+            yield
+    except Interrupted as err:
+        logging.getLogger("gbuftools").error("%s; the frames finished so far are kept: rerun with --resume to "
+                                             "finish the run", err)
+        ctx.exit(err.exit_code)
+
+
+def _scheduler(ctx: click.Context, param: click.Parameter, value: str | None) -> str | None:
+    if value is None:
+        return None
+    from gbuftools.distributed import SchedulerError, check_address
+
+    try:
+        return check_address(value)
+    except SchedulerError as err:
+        raise click.BadParameter(str(err)) from None
+
+
+scheduler_option = click.option(
+    "--scheduler", metavar="ADDRESS", callback=_scheduler,
+    help="Run the frames on the Dask cluster of this scheduler (e.g. tcp://host:8786; needs "
+         "pip install 'gbuftools[dask]'). Inputs and outputs must be on a file system the workers share.")
+
+
+def refuse_jobs_with_scheduler(jobs: int | None, scheduler: str | None) -> None:
+    """--jobs counts local processes; on a cluster its workers decide, so the two exclude each other."""
+    if jobs is not None and scheduler is not None:
+        raise click.UsageError("--jobs and --scheduler exclude each other: on a Dask cluster the workers "
+                               "and their threads decide the parallelism")

@@ -11,12 +11,17 @@ from gbuftools.cli._options import (
     camera_option,
     camera_values,
     capture_argument,
+    check_resume,
     exit_for_failed_frames,
+    exit_on_signal,
     fail_fast_option,
     jobs_option,
     overwrite_option,
     profile_option,
+    refuse_jobs_with_scheduler,
     resolve_profile,
+    resume_option,
+    scheduler_option,
 )
 from gbuftools.cli._progress import frame_bar, frames_in
 from gbuftools.pipeline import decode_dir
@@ -32,16 +37,24 @@ log = logging.getLogger("gbuftools")
               help="Folder for <frame>.exr files.")
 @fail_fast_option
 @jobs_option
+@scheduler_option
 @overwrite_option
+@resume_option
 @click.pass_context
 def command(ctx: click.Context, capture: Path, profile: str, options: tuple[str, ...], camera: tuple[str, ...],
-            output: Path, fail_fast: bool, jobs: int | None, overwrite: bool) -> None:
+            output: Path, fail_fast: bool, jobs: int | None, scheduler: str | None, overwrite: bool,
+            resume: bool) -> None:
     """Decode every frame into canonical channels, OUTPUT/<frame>.exr. A frame that cannot be
     read is skipped and named, and the command exits 5 after writing the others (--fail-fast:
-    exit 3, nothing written)."""
+    exit 3 at the first; the frames before it stay). Each frame is recorded in
+    OUTPUT/gbuf-manifest.json as it is written; --resume finishes a killed run."""
+    check_resume(resume, overwrite)
+    refuse_jobs_with_scheduler(jobs, scheduler)
     prof = resolve_profile(profile, options)
-    with frame_bar("decoded", frames_in(capture, prof)) as progress:
+    with exit_on_signal(ctx), frame_bar("decoded", frames_in(capture, prof)) as progress:
         written = decode_dir(capture, output, profile=prof, camera=camera_values(camera), overwrite=overwrite,
-                             progress=progress, fail_fast=fail_fast, jobs=jobs)
-    log.info("wrote %d file(s) to %s", len(written), output)
+                             progress=progress, fail_fast=fail_fast, jobs=jobs, resume=resume,
+                             scheduler=scheduler)
+    log.info("wrote %d file(s) to %s (%d frame(s) kept from the earlier run, %d done now)", len(written), output,
+             len(written.kept), len(written.redone))
     exit_for_failed_frames(ctx, written.failed, written.frames, "decoded")

@@ -14,8 +14,10 @@ from gbuftools.cli._options import (
     jobs_option,
     overwrite_option,
     profile_option,
+    refuse_jobs_with_scheduler,
     resolve_profile,
     rules_option,
+    scheduler_option,
 )
 from gbuftools.export import FORMAT_NAMES, export_dir
 from gbuftools.export.run import INSTANCE_MODES
@@ -53,16 +55,19 @@ def _formats(ctx: click.Context, param: click.Parameter, value: str) -> tuple[st
 @click.option("--polygon-tolerance", type=click.FloatRange(min=0), default=DEFAULT_TOLERANCE, show_default=True,
               help="yolo-seg polygon simplification tolerance in pixels.")
 @jobs_option
+@scheduler_option
 def command(capture: Path, profile: str, options: tuple[str, ...], rules_path: Path, camera: tuple[str, ...],
             formats: tuple[str, ...], output: Path, overwrite: bool, resume: bool, instances: str, stuff: str,
-            polygon_tolerance: float, jobs: int | None) -> None:
+            polygon_tolerance: float, jobs: int | None, scheduler: str | None) -> None:
     """Label every frame and write it in training-dataset formats, each read back in the tests."""
     if overwrite and resume:
         raise click.UsageError("--overwrite and --resume exclude each other")
+    refuse_jobs_with_scheduler(jobs, scheduler)
     result = export_dir(capture, output, profile=resolve_profile(profile, options), rules=load_rules(rules_path),
                         formats=formats, camera=camera_values(camera), overwrite=overwrite, resume=resume,
                         instances=instances, stuff=[s.strip() for s in stuff.split(",") if s.strip()],
-                        tolerance=polygon_tolerance, progress=lambda f: log.info("exported frame %s", f), jobs=jobs)
+                        tolerance=polygon_tolerance, progress=lambda f: log.info("exported frame %s", f), jobs=jobs,
+                        scheduler=scheduler)
     log.info("exported %d frame(s) (%d kept), %d instance(s) from %s; %d file(s) in %s",
              len(result.redone) + len(result.kept), len(result.kept), result.instances, result.instance_source,
              len(result.files), output)

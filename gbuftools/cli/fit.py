@@ -16,7 +16,9 @@ from gbuftools.cli._options import (
     json_option,
     overwrite_option,
     profile_option,
+    refuse_jobs_with_scheduler,
     resolve_profile,
+    scheduler_option,
 )
 from gbuftools.errors import FitError, OutputExistsError
 
@@ -66,15 +68,17 @@ def _parse(spec_classes: tuple[str, ...], channels: str, gt: str | None, profile
 @overwrite_option
 @json_option
 @jobs_option
+@scheduler_option
 def command(capture: Path, profile: str, options: tuple[str, ...], camera: tuple[str, ...], gt: str | None,
             gt_dir: Path | None, spec_classes: tuple[str, ...], channels: str, max_boxes: int, min_precision: float,
             holdout: float, holdout_frames: str | None, seed: int, max_samples: int, single_box: bool,
-            output: Path, overwrite: bool, as_json: bool, jobs: int | None) -> None:
+            output: Path, overwrite: bool, as_json: bool, jobs: int | None, scheduler: str | None) -> None:
     """Learn each class as a union of boxes from labelled frames; print train and held-out scores."""
     from gbuftools.fit import fit_rules, score_lines, write_rules
 
     if (gt is None) == (gt_dir is None):
         raise click.UsageError("give the truth as --gt CHANNEL or --gt-dir DIR (exactly one)")
+    refuse_jobs_with_scheduler(jobs, scheduler)
     if output.exists() and not overwrite:
         # Checked before the fit too, so a refused run costs nothing.
         raise OutputExistsError(f"{output}: exists already; pass --overwrite to replace it")
@@ -84,7 +88,8 @@ def command(capture: Path, profile: str, options: tuple[str, ...], camera: tuple
                        max_boxes=max_boxes, min_precision=min_precision, holdout=holdout,
                        holdout_frames=holdout_frames, seed=seed, max_samples=max_samples,
                        method="single-box" if single_box else "tree", camera=camera_values(camera),
-                       rules_id=output.stem, rules_path=str(output), progress=log.info, jobs=jobs)
+                       rules_id=output.stem, rules_path=str(output), progress=log.info, jobs=jobs,
+                       scheduler=scheduler)
     write_rules(output, result.text, overwrite=overwrite)
     if as_json:
         _render.emit_json({"output": str(output), **result.summary()})

@@ -130,7 +130,7 @@ def export_dir(path: str | Path, out: str | Path, *, profile: Profile, rules: Ru
                formats: str | Iterable[str], camera: Mapping[str, float] | None = None,
                overwrite: bool = False, resume: bool = False, instances: str = "auto",
                stuff: Iterable[str] = (), tolerance: float = DEFAULT_TOLERANCE,
-               progress: Progress | None = None, jobs: int | None = 1) -> ExportResult:
+               progress: Progress | None = None, jobs: int | None = 1, scheduler: str | None = None) -> ExportResult:
     """Label every frame of a capture and write it in training-dataset formats.
 
     Parameters
@@ -157,6 +157,10 @@ def export_dir(path: str | Path, out: str | Path, *, profile: Profile, rules: Ru
     jobs
         Worker processes (None: as :func:`gbuftools.pipeline.resolve_jobs` decides); the
         files are byte-identical at any count.
+    scheduler
+        A Dask scheduler's address (``tcp://host:8786``): the cluster's workers label and
+        write the frames instead of ``jobs`` local processes, into the staging folder inside
+        ``out``, which must be on a file system the workers share; the files are the same.
 
     Every file is written to a staging folder inside ``out`` and moved into place
     only when every frame succeeded, so a failed export leaves ``out`` as it was.
@@ -211,7 +215,8 @@ def export_dir(path: str | Path, out: str | Path, *, profile: Profile, rules: Ru
             try:
                 todo = dataclasses.replace(cap, frames=tuple(redo))
                 job = (staging, capture, rules, ctx, fmts, id_channel, index, sources)
-                for frame_id, done, error in map_frames(todo, job, resolve_jobs(jobs, todo), _export_task):
+                for frame_id, done, error in map_frames(todo, job, resolve_jobs(jobs, todo), _export_task,
+                                                        scheduler=scheduler):
                     if error is not None:
                         raise error
                     entries[frame_id], frame_records = done

@@ -130,7 +130,7 @@ def fit_rules(path: str | Path, *, profile: Profile | str, classes: Sequence[tup
               max_samples: int = DEFAULT_MAX_SAMPLES, max_leaves: int = 32, min_leaf: int = 10,
               method: str = "tree", camera: Mapping[str, float] | None = None, rules_id: str = "fitted",
               rules_path: str = "<fitted rules>", progress: Callable[[str], None] | None = None,
-              jobs: int | None = 1) -> FitResult:
+              jobs: int | None = 1, scheduler: str | None = None) -> FitResult:
     """Learn each class as a union of boxes from labelled frames, and score the rules honestly.
 
     Parameters
@@ -160,6 +160,10 @@ def fit_rules(path: str | Path, *, profile: Profile | str, classes: Sequence[tup
     method
         ``"tree"`` (decision-tree leaves, the default) or ``"single-box"`` (the
         best single box per class, a baseline).
+    jobs, scheduler
+        Worker processes that score the rules over every pixel of the train and held-out
+        frames, or a Dask scheduler's address whose cluster scores them instead (sampling
+        and fitting stay in this process); the scores are the same either way.
 
     Returns
     -------
@@ -262,7 +266,8 @@ def fit_rules(path: str | Path, *, profile: Profile | str, classes: Sequence[tup
         # worker processes; integer confusions, so the same sums at any count.
         split_cap = dataclasses.replace(cap, frames=tuple(by_id[fid] for fid in ids))
         for fid, result, error in map_frames(split_cap, ("score", rules, label_dir, None),
-                                             resolve_jobs(jobs, split_cap) if ids else 1):
+                                             resolve_jobs(jobs, split_cap) if ids else 1,
+                                             scheduler=scheduler if ids else None):
             if error is not None:
                 raise error
             total = result.confusion if total is None else total + result.confusion

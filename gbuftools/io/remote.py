@@ -28,7 +28,6 @@ sees the old file or the whole new one, never part of one:
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import os
 import posixpath
 import re
@@ -40,6 +39,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path, PurePosixPath
 from typing import Any
 
+from gbuftools._hash import HASH, hasher
 from gbuftools.errors import CaptureError, GbufError, OutputError
 from gbuftools.io.capture import FrameFiles
 
@@ -521,10 +521,10 @@ class RemoteOutput:
             raise OutputError(f"{self.where(rel)}: cannot read: {_reason(err)}") from err
 
     def facts(self, rel: str) -> dict[str, Any] | None:
-        """Size and sha256 of ``rel`` at the destination, streamed (no local copy), in the form of
+        """Size and content hash of ``rel`` at the destination, streamed (no local copy), in the form of
         ``manifest.output_facts``; None when absent. A resume checks kept outputs with it."""
         _check_rel(self.url, rel, OutputError)
-        h = hashlib.sha256()
+        h = hasher()
         size = 0
         try:
             with self.fs.open(_join(self.root, rel), "rb") as f:
@@ -535,7 +535,7 @@ class RemoteOutput:
             return None
         except Exception as err:
             raise OutputError(f"{self.where(rel)}: cannot read: {_reason(err)}") from err
-        return {"size": size, "sha256": h.hexdigest()}
+        return {"size": size, HASH: str(h.hexdigest())}
 
     def remove(self, rel: str) -> None:
         """Delete ``rel`` at the destination (an output of a frame gone from the capture); absent is fine."""

@@ -346,7 +346,8 @@ def test_existing_outputs_are_refused_without_overwrite(case: Case) -> None:
 
     code, _, err = run([*args, "--overwrite"])
     assert code == ExitCode.OK, err
-    assert sorted(p.name for p in out.iterdir()) == ["frame0000.exr", "frame0012.exr", "frame0024.exr"]
+    assert sorted(p.name for p in out.iterdir()) == ["frame0000.exr", "frame0012.exr", "frame0024.exr",
+                                                    "gbuf-manifest.json"]
     assert "roughness" in read_raw(out / f"{BROKEN}.exr")[0]
 
 

@@ -11,6 +11,7 @@ import pytest
 from click.testing import CliRunner
 
 from gbuftools.cli import cli
+from gbuftools.manifest import MANIFEST, without_timing
 from gbuftools.pipeline import (
     MIN_FRAMES_PER_JOB,
     _frame_task,
@@ -87,7 +88,10 @@ def test_written_files_are_byte_identical_at_any_jobs(command: list[str], tmp_pa
         result = CliRunner().invoke(cli, [command[0], str(capture), "-p", "unreal-gbuffer", *command[1:],
                                           "--jobs", jobs, "-o", str(out)])
         assert result.exit_code == 5 and "frame0012" in result.stderr, result.stderr
-        contents.append({p.name: p.read_bytes() for p in sorted(out.iterdir())})
+        # The run's manifest differs only in its timing fields.
+        manifest = without_timing(json.loads((out / MANIFEST).read_text()))
+        contents.append({p.name: p.read_bytes() for p in sorted(out.iterdir()) if p.name != MANIFEST}
+                        | {MANIFEST: manifest})
     assert contents[0] == contents[1] and contents[0]
     assert not any(name.startswith("frame0012") for name in contents[0])
 

@@ -1,7 +1,8 @@
-"""Outputs are all-or-nothing, never replaced silently, and write errors exit 3 with the path."""
+"""Outputs are committed frame by frame, never replaced silently, and write errors exit 3 with the path."""
 
 from __future__ import annotations
 
+import json
 import shutil
 from pathlib import Path
 
@@ -10,6 +11,7 @@ from click.testing import CliRunner
 
 from gbuftools.cli import cli
 from gbuftools.io import write_image
+from gbuftools.manifest import MANIFEST
 
 ROOT = Path(__file__).resolve().parents[2]
 GBUFFER = ROOT / "sample_dumps" / "unreal-gbuffer"
@@ -21,15 +23,29 @@ def run(*args: str) -> tuple[int, str]:
     return result.exit_code, result.stderr
 
 
-def test_a_failing_frame_leaves_no_output_behind_with_fail_fast(tmp_path: Path) -> None:
+def test_fail_fast_keeps_the_frames_before_the_failing_one_and_resume_finishes(tmp_path: Path) -> None:
     capture = tmp_path / "cap"
     shutil.copytree(GBUFFER, capture)
+    good = (capture / "frame0024" / "GBufferB.png").read_bytes()
     (capture / "frame0024" / "GBufferB.png").write_bytes(b"")
-    for command in (["decode"], ["segment", "-r", str(RULES)]):
+    for command, first in ((["decode"], ["frame0000.exr", "frame0012.exr"]),
+                           (["segment", "-r", str(RULES)], ["frame0000.png", "frame0000_preview.png",
+                                                            "frame0012.png", "frame0012_preview.png"])):
         out = tmp_path / command[0]
-        code, err = run(command[0], str(capture), "-p", "unreal-gbuffer", *command[1:], "--fail-fast", "-o", str(out))
+        args = [command[0], str(capture), "-p", "unreal-gbuffer", *command[1:], "-o", str(out)]
+        code, err = run(*args, "--fail-fast")
         assert code == 3 and "GBufferB.png" in err
-        assert list(out.iterdir()) == [], list(out.iterdir())
+        # Frames are committed one by one: those before the failure are complete and recorded,
+        # nothing of the failing frame appears and no staging folder is left.
+        assert sorted(p.name for p in out.iterdir()) == sorted([*first, MANIFEST])
+        doc = json.loads((out / MANIFEST).read_text())
+        assert [f["frame"] for f in doc["frames"]] == ["frame0000", "frame0012"] and not doc["complete"]
+        (capture / "frame0024" / "GBufferB.png").write_bytes(good)
+        code, err = run("-v", *args, "--resume")
+        assert code == 0, err
+        assert "2 of 3 frame(s) are done and unchanged and are kept; 1 to do" in err
+        assert json.loads((out / MANIFEST).read_text())["complete"]
+        (capture / "frame0024" / "GBufferB.png").write_bytes(b"")
 
 
 def test_a_failing_frame_is_skipped_and_the_others_written(tmp_path: Path) -> None:
@@ -42,7 +58,9 @@ def test_a_failing_frame_is_skipped_and_the_others_written(tmp_path: Path) -> No
         out = tmp_path / command[0]
         code, err = run(command[0], str(capture), "-p", "unreal-gbuffer", *command[1:], "-o", str(out))
         assert code == 5 and "frame0012" in err and "GBufferB.png" in err and "1 of 3 frame(s) failed" in err
-        assert sorted(p.name for p in out.iterdir()) == expected
+        assert sorted(p.name for p in out.iterdir()) == sorted([*expected, MANIFEST])
+        statuses = {f["frame"]: f["status"] for f in json.loads((out / MANIFEST).read_text())["frames"]}
+        assert statuses == {"frame0000": "done", "frame0012": "failed", "frame0024": "done"}
 
 
 def test_evaluate_report_is_not_replaced_without_overwrite(tmp_path: Path) -> None:
