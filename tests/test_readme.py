@@ -50,3 +50,12 @@ def test_cross_engine_table_is_what_the_tool_measures() -> None:
     # Every built-in profile has a row.
     for toml in (ROOT / "engine_profiles").glob("*.toml"):
         assert f"| `{toml.stem}` |" in measured
+
+
+def test_every_exit_code_is_in_the_readme_table() -> None:
+    from gbuftools.cli import ExitCode
+
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    table = text[text.index("### Exit codes"):]
+    rows = {int(m) for m in re.findall(r"^\| (\d+) \|", table[:table.index("\n\n", table.index("| code"))], re.M)}
+    assert rows == {int(c) for c in ExitCode}

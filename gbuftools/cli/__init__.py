@@ -24,6 +24,8 @@ class ExitCode(enum.IntEnum):
     BAD_INPUT = 3
     INTERNAL = 4
     FRAMES_FAILED = 5
+    INTERRUPTED = 130  # SIGINT (Ctrl-C): 128 + the signal number, as shells report it
+    TERMINATED = 143  # SIGTERM
 
 
 class _Group(click.Group):
@@ -34,6 +36,11 @@ class _Group(click.Group):
             return super().invoke(ctx)
         except (click.exceptions.Exit, click.exceptions.Abort, click.ClickException):
             raise
+        except KeyboardInterrupt:
+            # Outside a run's own handler (while a command loads, say): quiet, and the shell's
+            # code for SIGINT rather than click's "Aborted!" with 1.
+            click.echo("gbuf: interrupted", err=True)
+            ctx.exit(ExitCode.INTERRUPTED)
         except BrokenPipeError:
             # `gbuf inspect … | head`: the reader went away, which is not an error.
             # Point stdout at devnull so the interpreter's final flush stays quiet.
@@ -64,7 +71,8 @@ def cli(ctx: click.Context, verbose: int, quiet: bool, debug: bool) -> None:
 
     Exit codes: 0 success, 1 a gate failed, 2 usage error, 3 bad input
     (capture, profile or rules), 4 internal error, 5 some frames failed (the
-    others were processed; --fail-fast stops at the first instead).
+    others were processed; --fail-fast stops at the first instead), 130 / 143
+    interrupted by SIGINT / SIGTERM (rerun with --resume).
     """
     ctx.ensure_object(dict)
     ctx.obj["debug"] = debug
