@@ -502,6 +502,29 @@ def map_frames(capture: Capture, job: tuple[Any, ...], jobs: int, task: FrameTas
             pool.shutdown(cancel_futures=True)
 
 
+def _refuse_linked_folders(out: Path, names: Iterable[str]) -> None:
+    """Refuse a sub-folder of ``out`` that outputs go into and that is a symlink: a file moved
+    into it would land wherever the link leads, outside the output folder."""
+    folders = {parent for name in names for parent in Path(name).parents if parent != Path()}
+    for folder in sorted(folders):
+        if (out / folder).is_symlink():
+            raise OutputError(f"{out / folder}: is a symlink (to {(out / folder).resolve()}); outputs go only "
+                              f"into folders inside {out}: remove the link or choose another --output")
+
+
+def _refuse_shared_names(folder: Path, frames: Iterable[FrameFiles], files: Callable[[FrameFiles], list[str]],
+                         fixed: Iterable[str]) -> None:
+    """Refuse a run in which two frames, or a frame and the run itself, would write one file
+    (frames ``f`` and ``f_preview`` of segment): one would silently replace the other."""
+    owner = {name: "the run's own file" for name in fixed}
+    for frame in frames:
+        for name in files(frame):
+            other = owner.setdefault(name, f"frame {frame.frame_id}")
+            if other != f"frame {frame.frame_id}":
+                raise OutputError(f"{folder / name}: {other} and frame {frame.frame_id} would both write this "
+                                  "file; rename one of them")
+
+
 @contextlib.contextmanager
 def staged_output(out: Path, names: Iterable[str], *, overwrite: bool,
                   skipped: set[str] | None = None) -> Iterator[Path]:
@@ -521,6 +544,7 @@ def staged_output(out: Path, names: Iterable[str], *, overwrite: bool,
     if clash and not overwrite:
         raise OutputExistsError(f"{out}: {len(clash)} output file(s) exist already (e.g. {clash[0]}); "
                                 "pass --overwrite to replace them")
+    _refuse_linked_folders(out, names)
     staging = out / f".gbuf-staging-{secrets.token_hex(4)}"
     try:
         staging.mkdir()
@@ -631,6 +655,7 @@ def _run_frames(cap: Capture, manifest: Path, run: dict[str, Any], job: tuple[An
     folder, journal_path = manifest.parent, journal_for(manifest)
     frame_files = files or (lambda frame: [])
     aggregates = dict(aggregates or {})
+    _refuse_shared_names(folder, cap.frames, frame_files, [*aggregates, manifest.name])
     if files is None and not folder.is_dir():
         # A report's folder is the user's to make, as for the report itself.
         raise OutputError(f"{folder}: folder not found, for the report's manifest {manifest.name}")

@@ -242,10 +242,6 @@ def test_a_frame_id_with_spaces_and_non_ascii_letters_is_fine(tmp_path: Path, ca
     assert sorted(p.name for p in (tmp_path / "out").glob("*.exr")) == ["frame0000.exr", "plan 12 é.exr"]
 
 
-@pytest.mark.xfail(strict=True, reason="segment_dir names a frame's preview <frame>_preview.png, which is the "
-                                       "label map name of a frame called <frame>_preview; nothing (pipeline."
-                                       "_run_frames) refuses two frames writing one name, so one silently replaces "
-                                       "the other")
 def test_two_frames_whose_outputs_share_a_name_are_refused(tmp_path: Path, cap: Path) -> None:
     (cap / "frame0012").rename(cap / "frame0000_preview")
     out = tmp_path / "out"
@@ -332,8 +328,6 @@ def test_a_dangling_symlink_in_the_output_is_replaced_not_followed(tmp_path: Pat
     assert not (out / "frame0000.exr").is_symlink()
 
 
-@pytest.mark.xfail(strict=True, reason="pipeline.staged_output (and export_dir's folder creation) move files "
-                                       "into a sub-folder of --output that is a symlink to elsewhere")
 def test_a_symlinked_sub_folder_of_the_output_is_not_written_through(tmp_path: Path, cap: Path) -> None:
     elsewhere = tmp_path / "victim-dir"
     elsewhere.mkdir()
