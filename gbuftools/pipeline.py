@@ -10,6 +10,8 @@ import logging
 import os
 import secrets
 import shutil
+import signal
+import sys
 import time
 import warnings
 from collections.abc import Callable, Iterable, Iterator, Mapping
@@ -361,7 +363,24 @@ _WORKER: dict[str, Any] = {}
 FrameTask = Callable[[Capture, tuple[Any, ...], int], tuple[str, Any, "CaptureError | None"]]
 
 
-def _worker_init(capture: Capture, job: tuple[Any, ...], threads: int, task: FrameTask) -> None:
+def _die_with(parent: int) -> None:
+    """End this worker when the process that started it dies. A parent killed by SIGKILL (or
+    the OOM killer) cannot shut its pool down, and its idle workers would otherwise wait for
+    work for ever; Linux sends them SIGTERM instead (prctl PR_SET_PDEATHSIG)."""
+    if sys.platform != "linux":
+        return
+    import ctypes
+
+    pr_set_pdeathsig = 1
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, int(signal.SIGTERM))
+    if os.getppid() != parent:
+        # The parent died before the request took effect.
+        os._exit(1)
+
+
+def _worker_init(capture: Capture, job: tuple[Any, ...], threads: int, task: FrameTask, parent: int) -> None:
+    _die_with(parent)
     # Set before the kernels load in this process: numba reads its thread count once, and
     # jobs x threads must not exceed the cores.
     os.environ["NUMBA_NUM_THREADS"] = str(threads)
@@ -492,7 +511,7 @@ def map_frames(capture: Capture, job: tuple[Any, ...], jobs: int, task: FrameTas
     # state once a parallel kernel has run.
     with concurrent.futures.ProcessPoolExecutor(
             max_workers=jobs, mp_context=multiprocessing.get_context("spawn"),
-            initializer=_worker_init, initargs=(capture, job, threads, task)) as pool:
+            initializer=_worker_init, initargs=(capture, job, threads, task, os.getpid())) as pool:
         try:
             yield from pool.map(_worker_task, range(len(capture.frames)))
         except concurrent.futures.process.BrokenProcessPool as err:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -75,6 +76,23 @@ def wait_for(predicate: Any, proc: subprocess.Popen[bytes], timeout: float = 60.
             return bool(predicate())
         time.sleep(0.003)
     raise AssertionError("the run neither reached the point to kill it nor ended")
+
+
+def children(pid: int) -> list[int]:
+    """The processes ``pid`` started (its worker processes), from /proc."""
+    found = []
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        with contextlib.suppress(OSError):
+            found += [int(c) for c in (task / "children").read_text().split()]
+    return found
+
+
+def alive(pid: int) -> bool:
+    """Whether ``pid`` runs (a zombie, dead but not yet reaped, does not count)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
 
 
 def kill(proc: subprocess.Popen[bytes], sig: int) -> int:

@@ -15,8 +15,10 @@ import pytest
 from gbuftools.manifest import JOURNAL, MANIFEST, STAGING_PREFIX, journal_for, read_journal
 from gbuftools.pipeline import report_manifest
 from tests.scale.resume_support import (
+    alive,
     assert_clean,
     assert_valid,
+    children,
     done_in_journal,
     evaluate_args,
     invoke,
@@ -89,8 +91,15 @@ def test_evaluate_killed_mid_run_then_resumed_gives_the_same_report(
     journal = journal_for(report_manifest(report))
     proc = start(evaluate_args(capture, report, "--jobs", jobs), tmp_path / "stderr")
     assert wait_for(lambda: done_in_journal(journal) >= 3, proc), "the run ended before 3 frames were scored"
+    workers = children(proc.pid)
+    assert len(workers) >= int(jobs) or jobs == "1"
     code = kill(proc, sig)
     assert code == EXIT[sig], (tmp_path / "stderr").read_text()
+    # Workers of a parent that cannot shut them down (SIGKILL) end with it.
+    deadline = time.monotonic() + 20
+    while any(alive(w) for w in workers) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not [w for w in workers if alive(w)], "worker processes outlived their killed parent"
     assert not report.exists()
     code, err = invoke(["-v", *evaluate_args(capture, report, "--resume", "--jobs", "1")])
     assert code == 0, err
