@@ -72,7 +72,7 @@ def test_default_jobs_and_threads_per_worker(monkeypatch: pytest.MonkeyPatch) ->
     # A worker's kernels and EXR reads get cores // jobs threads, so jobs x threads <= cores.
     monkeypatch.setenv("NUMBA_NUM_THREADS", "99")
     monkeypatch.setenv("GBUFTOOLS_IO_THREADS", "99")
-    _worker_init(cap, ("score", load_rules(RULES), None, None), 1, _frame_task)
+    _worker_init(cap, ("score", load_rules(RULES), None, None), 1, _frame_task, os.getppid())
     assert os.environ["NUMBA_NUM_THREADS"] == "1" and os.environ["GBUFTOOLS_IO_THREADS"] == "1"
 
 
