@@ -123,7 +123,43 @@ def read_toml(path: Path, error: Callable[[str], Exception], what: str) -> dict[
     except UnicodeDecodeError as err:
         raise error(f"{path}: {what} is not UTF-8 text (byte {err.start}: "
                     f"{raw[err.start:err.start + 1]!r})") from err
+    for number, line in enumerate(text.splitlines(), 1):
+        # tomllib takes time quadratic in the parts of a dotted key (20 000 parts: 4 s), so
+        # a key far longer than any real one is refused before parsing.
+        if line.partition("=")[0].count(".") > _MAX_KEY_PARTS:
+            raise error(f"{path}: line {number}: a dotted key of more than {_MAX_KEY_PARTS} parts; "
+                        f"keys nest at most {MAX_DEPTH} levels")
     try:
-        return tomllib.loads(text)
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise error(f"{path}: {what} is not valid TOML: {err}") from err
+    except RecursionError as err:
+        # tomllib parses nested arrays and inline tables recursively: a few thousand
+        # brackets exhaust the interpreter's stack before any syntax error is seen.
+        raise error(f"{path}: {what} nests arrays or tables too deeply to read "
+                    f"(at most {MAX_DEPTH} levels are allowed)") from err
+    too_deep = _too_deep(data)
+    if too_deep is not None:
+        raise error(f"{path}: {too_deep}: nested more than {MAX_DEPTH} levels deep; profiles and "
+                    "rules need a few levels at most")
+    return data
+
+
+# No profile or rules key needs more than a handful of levels; the limit keeps every later
+# recursive walk (digests, JSON, error messages) far from Python's stack limit.
+MAX_DEPTH = 32
+_MAX_KEY_PARTS = 256
+
+
+def _too_deep(data: dict[str, Any]) -> str | None:
+    """The key path of the first value nested deeper than MAX_DEPTH, or None (no recursion)."""
+    stack: list[tuple[Any, str, int]] = [(data, "", 0)]
+    while stack:
+        value, where, depth = stack.pop()
+        if depth > MAX_DEPTH:
+            return where or "(top level)"
+        if isinstance(value, dict):
+            stack.extend((v, f"{where}.{k}" if where else str(k), depth + 1) for k, v in value.items())
+        elif isinstance(value, list):
+            stack.extend((v, f"{where}[{i}]", depth + 1) for i, v in enumerate(value))
+    return None

@@ -237,7 +237,12 @@ def parse_rules(data: dict[str, Any], source: str, *, default_id: str = "rules")
             raise ct.fail("name", f"duplicate class name {name!r}")
         seen_ids[cid] = name
         boxes = []
-        for j, item in enumerate(ct.get("boxes", list)):
+        items = ct.get("boxes", list)
+        if total_boxes + len(items) > MAX_BOXES:
+            # Counted before any box is parsed: a generated file may hold millions.
+            raise ct.fail("boxes", f"more than {MAX_BOXES} boxes in all: {len(items)} boxes here, "
+                                   f"{total_boxes + len(items)} with the classes before")
+        for j, item in enumerate(items):
             if not isinstance(item, dict):
                 raise ct.fail("boxes", f"item {j}: expected a table such as "
                                        f"{{ roughness = [0.2, 0.6] }}, found {item!r}")
@@ -249,8 +254,6 @@ def parse_rules(data: dict[str, Any], source: str, *, default_id: str = "rules")
             bounds = tuple((ref, *_interval(bt, ref)) for ref in item)
             boxes.append(Box(bounds))  # type: ignore[arg-type]
         total_boxes += len(boxes)
-        if total_boxes > MAX_BOXES:
-            raise ct.fail("boxes", f"more than {MAX_BOXES} boxes in all")
         classes.append(ClassDef(cid, name, _color(ct, i), tuple(boxes),
                                 ct.get("ignore_in_eval", bool, False)))
         ct.get("description", str, "")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -84,7 +85,7 @@ def read_image_file(path: Path) -> ImageFile:
     """Read every channel of an image file in its stored type, with its header attributes."""
     path = Path(path)
     if not path.is_file():
-        raise CaptureError(f"{path}: file not found" if not path.exists() else f"{path}: not a file")
+        raise CaptureError(_not_a_file(path))
     try:
         size = path.stat().st_size
     except OSError as err:
@@ -99,11 +100,47 @@ def read_image_file(path: Path) -> ImageFile:
         channels, facts, attributes = read_exr(path)
         return ImageFile(path, channels, facts, attributes)
     if suffix in OIIO_EXTENSIONS:
+        _check_magic(path, suffix)
         from gbuftools.io.oiio import read_image
         channels, facts = read_image(path)
         return ImageFile(path, channels, facts, {})
     raise CaptureError(f"{path}: unsupported file type {suffix!r}; expected one of "
                        f"{', '.join(EXR_EXTENSIONS + OIIO_EXTENSIONS)}")
+
+
+def _not_a_file(path: Path) -> str:
+    if path.is_symlink():
+        try:
+            target = path.readlink()
+        except OSError as err:
+            return f"{path}: unreadable symlink: {err.strerror or err}"
+        try:
+            path.stat()
+        except OSError as err:
+            if err.errno == errno.ELOOP:
+                return f"{path}: a symlink loop (it leads back to itself through {target})"
+            return f"{path}: a symlink to {target}, which does not exist"
+    return f"{path}: file not found" if not path.exists() else f"{path}: not a file"
+
+
+# OpenImageIO picks a reader by content when the extension's own reader refuses a file,
+# so an EXR saved as .png would be read as floats. The extension must tell the truth.
+_MAGIC = {".png": ("PNG", (b"\x89PNG\r\n\x1a\n",)),
+          ".tif": ("TIFF", (b"II*\x00", b"MM\x00*", b"II+\x00", b"MM\x00+")),
+          ".tiff": ("TIFF", (b"II*\x00", b"MM\x00*", b"II+\x00", b"MM\x00+"))}
+
+
+def _check_magic(path: Path, suffix: str) -> None:
+    kind, magics = _MAGIC[suffix]
+    try:
+        with path.open("rb") as fh:
+            head = fh.read(8)
+    except OSError as err:
+        raise CaptureError(f"{path}: cannot read: {err.strerror or err}") from err
+    if not any(head.startswith(m) for m in magics):
+        # "cannot open image: Not a PNG file" is also what OpenImageIO says of such a file.
+        raise CaptureError(f"{path}: cannot open image: Not a {kind} file (starts with {head!r}, "
+                           f"expected {' or '.join(repr(m) for m in magics)})")
 
 
 def read_raw(path: Path) -> tuple[dict[str, AnyArray], dict[str, str]]:

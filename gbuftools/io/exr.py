@@ -77,6 +77,13 @@ def read_exr(path: Path) -> tuple[dict[str, AnyArray], dict[str, str], dict[str,
     compression: set[str] = set()
     for part in f.parts:
         header = part.header
+        storage = str(header.get("type", "")).rsplit(".", 1)[-1]
+        if storage.startswith("deep"):
+            # Deep parts hold a list of samples per pixel (the binding hands them over as
+            # object arrays); a render target has one value per pixel.
+            raise CaptureError(f"{path}: part {part.name() or part.part_index} is a deep image "
+                               f"({storage}); gbuftools reads flat scanline or tiled parts only: "
+                               "flatten the deep data before export")
         for key, value in header.items():
             if isinstance(value, str):
                 attributes.setdefault(key, value)

@@ -20,18 +20,23 @@ def _config() -> oiio.ImageSpec:
     return cfg
 
 
+def _one_line(message: str) -> str:
+    # libpng and libtiff report a problem over several lines; an error message is one.
+    return " ".join(message.split())
+
+
 def read_image(path: Path) -> tuple[dict[str, AnyArray], dict[str, str]]:
     """Read an image in its stored type: channel name → (H, W) array of uint8/uint16/float."""
     inp = oiio.ImageInput.open(str(path), _config())
     if inp is None:
-        raise CaptureError(f"{path}: cannot open image: {oiio.geterror().strip() or 'unknown format'}")
+        raise CaptureError(f"{path}: cannot open image: {_one_line(oiio.geterror()) or 'unknown format'}")
     try:
         spec = inp.spec()
         if spec.deep:
             raise CaptureError(f"{path}: deep images are not supported")
         pixels = inp.read_image(0, 0, 0, spec.nchannels, oiio.UNKNOWN)
         if pixels is None:
-            raise CaptureError(f"{path}: corrupt or truncated image ({inp.geterror().strip()})")
+            raise CaptureError(f"{path}: corrupt or truncated image ({_one_line(inp.geterror())})")
         names = list(spec.channelnames)
     finally:
         inp.close()

@@ -101,11 +101,18 @@ def _gpu_round(x: AnyArray) -> AnyArray:
     return np.floor(np.asarray(x, dtype=np.float64) + 0.5)
 
 
+# The UNORM tolerance as float32, the type decode passes and the code kernel compares in:
+# the check, the domain and kernels.unorm_codes must accept exactly the same values.
+_UNORM_LO = float(np.float32(-1e-3))
+_UNORM_HI = float(np.float32(1.0 + 1e-3))
+
+
 def _check_unorm(x: AnyArray, what: str) -> None:
-    lo, hi = float(x.min(initial=0.0)), float(x.max(initial=0.0))
+    lo = float(np.float32(x.min(initial=0.0)))
+    hi = float(np.float32(x.max(initial=0.0)))
     # NaN propagates into min/max and fails both comparisons. A half-float copy of
     # k/(2^n-1) may overshoot 1 by half an ulp, nothing more.
-    if lo >= -1e-3 and hi <= 1.0 + 1e-3:
+    if lo >= _UNORM_LO and hi <= _UNORM_HI:
         return
     finite = np.isfinite(x)
     if not finite.all():
@@ -117,10 +124,9 @@ def _unorm_domain(x: AnyArray, _: Mapping[str, Any]) -> AnyArray:
     """The elements _check_unorm accepts: finite, within [0, 1] up to its tolerance."""
     if x.dtype.kind == "u":
         return np.ones(x.shape, bool)
-    # Compared in float64, as _check_unorm compares its min and max: float32(-1e-3) lies
-    # just below -1e-3, and a float32 comparison would accept what the check refuses.
-    v = np.asarray(x, dtype=np.float64)
-    return np.isfinite(v) & (v >= -1e-3) & (v <= 1.0 + 1e-3)
+    with np.errstate(over="ignore"):
+        v = np.asarray(x, dtype=np.float32)
+    return np.isfinite(v) & (v >= np.float32(_UNORM_LO)) & (v <= np.float32(_UNORM_HI))
 
 
 def _codes(x: AnyArray, bits: int) -> AnyArray:
