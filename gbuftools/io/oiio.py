@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import numpy as np
 import OpenImageIO as oiio
 
 from gbuftools._typing import AnyArray
-from gbuftools.errors import CaptureError
+from gbuftools.errors import CaptureError, OutputError
 from gbuftools.io._atomic import atomic_path
 
 
@@ -45,6 +46,26 @@ def read_image(path: Path) -> tuple[dict[str, AnyArray], dict[str, str]]:
             {"compression": "", "lossy": "False"})
 
 
+def _disk_full(folder: Path) -> bool:
+    try:
+        return shutil.disk_usage(folder).free < 1 << 16
+    except OSError:
+        return False
+
+
+def _lost_bytes(tmp: Path, error: str) -> bool:
+    """Whether OpenImageIO's queued errors say bytes did not reach the file."""
+    text = error.lower()
+    return bool(error) and ("write error" in text or "could only write" in text or _disk_full(tmp.parent))
+
+
+def _write_failure(tmp: Path, error: str) -> str:
+    """Why a write failed, from OpenImageIO's queued errors: one per failed block, and no errno,
+    so a full disk is told by the space left."""
+    first = error.splitlines()[0] if error else "the writer reported a failure"
+    return f"No space left on device ({first})" if _disk_full(tmp.parent) else first
+
+
 def write_image(path: Path, pixels: AnyArray) -> None:
     """Write an (H, W) or (H, W, C) uint8/uint16 image atomically (format from the extension)."""
     if pixels.dtype == np.uint8:
@@ -60,8 +81,13 @@ def write_image(path: Path, pixels: AnyArray) -> None:
     with atomic_path(path) as tmp:
         out = oiio.ImageOutput.create(str(tmp))
         if out is None or not out.open(str(tmp), spec):
-            raise CaptureError(f"{path}: cannot write image: {oiio.geterror().strip()}")
+            raise OutputError(f"{path}: cannot write image: {oiio.geterror().strip()}")
         ok = out.write_image(np.ascontiguousarray(arr))
-        out.close()
-        if not ok:
-            raise CaptureError(f"{path}: cannot write image: {out.geterror().strip()}")
+        closed = out.close()
+        # On a full disk both calls can report success: the short write (ENOSPC from the
+        # buffered file) is only in the error queue, and the truncated file would be renamed
+        # into place. The queue also holds harmless notes (libtiff's about Exif data), so
+        # only a write error there, or a full disk, fails the write.
+        error = out.geterror().strip()
+        if not (ok and closed) or _lost_bytes(tmp, error):
+            raise OutputError(f"{path}: cannot write image: {_write_failure(tmp, error)}")

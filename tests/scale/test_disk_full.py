@@ -106,9 +106,6 @@ def test_a_real_full_disk_ends_decode_and_resume_finishes_it(capture: Path, tmp_
     assert_clean(out)
 
 
-@pytest.mark.xfail(strict=True, reason="gbuftools/io/oiio.py write_image ignores ImageOutput.geterror(): on a "
-                                       "full disk OpenImageIO reports success and a truncated PNG is renamed into "
-                                       "place (fix in io, then remove this mark)")
 def test_a_real_full_disk_ends_segment_without_a_truncated_png(capture: Path, tiny_disk: Path) -> None:
     subprocess.run(["mount", "-o", "remount,size=200k", str(tiny_disk)], check=True, capture_output=True)
     out = tiny_disk / "seg"

@@ -17,7 +17,7 @@ import numpy as np
 import OpenEXR
 import pytest
 
-from gbuftools.errors import CaptureError, ChannelMissingError
+from gbuftools.errors import CaptureError, ChannelMissingError, OutputError
 from gbuftools.io import (
     atomic_path,
     read_label_image,
@@ -307,7 +307,7 @@ def test_failing_image_writers_leave_the_old_file_untouched(tmp_path: Path) -> N
 
     keep = tmp_path / "frame.xyz"
     keep.write_bytes(b"original")
-    with pytest.raises(CaptureError, match="cannot write image"):
+    with pytest.raises(OutputError, match="cannot write image"):
         write_image(keep, np.zeros((2, 2), np.uint8))  # no writer for .xyz
     assert keep.read_bytes() == b"original"
     assert _only(tmp_path) == ["frame.exr", "frame.xyz"]
