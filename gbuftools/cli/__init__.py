@@ -7,6 +7,7 @@ import logging
 import os
 import sys
 import traceback
+import warnings
 from typing import Any
 
 import click
@@ -78,9 +79,14 @@ def cli(ctx: click.Context, verbose: int, quiet: bool, debug: bool) -> None:
     ctx.obj["debug"] = debug
     level = logging.ERROR if quiet else (logging.WARNING, logging.INFO, logging.DEBUG)[min(verbose, 2)]
     logging.basicConfig(level=level, format="gbuf: %(message)s", stream=sys.stderr, force=True)
-    # Warnings (lossy captures, failed profile checks) are log lines on stderr, not
-    # Python's source-line dumps.
-    logging.captureWarnings(True)
+    # Warnings (lossy captures, failed profile checks) are one log line on stderr each, not
+    # Python's dump of the source file, line and code that warned.
+    warnings.showwarning = _log_warning
+
+
+def _log_warning(message: Warning | str, category: type[Warning], filename: str, lineno: int,
+                 file: Any = None, line: str | None = None) -> None:
+    logging.getLogger("gbuftools").warning("%s", message)
 
 
 def _register() -> None:

@@ -422,9 +422,7 @@ def exr_lossy_codec_warns(s: Space) -> list[Run]:
     return _ok(s.evaluate(s.viz, profile="unreal-bufferviz"), str(path), "lossy EXR compression")
 
 
-@case("exr", xfail="cli/__init__.py routes warnings through logging.captureWarnings, whose default "
-                   "formatwarning prints the warning's source file, line and code line: the lossy "
-                   "warning is not the one log line the CLI promises")
+@case("exr")
 def exr_lossy_warning_is_one_line(s: Space) -> list[Run]:
     path = s.viz / f"{VIZ}_Roughness.exr"
     OpenEXR.File(_header(compression=OpenEXR.B44_COMPRESSION), _channels(path)).write(str(path))
