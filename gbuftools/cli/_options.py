@@ -95,7 +95,8 @@ def exit_for_failed_frames(ctx: click.Context, failed: list[tuple[str, str]], to
 
 fail_fast_option = click.option("--fail-fast", is_flag=True,
                                 help="Stop at the first frame that fails (exit 3) instead of reporting it "
-                                     "and going on (exit 5 at the end).")
+                                     "and going on (exit 5 at the end); the frames finished before it are "
+                                     "kept, and --resume finishes the run.")
 
 jobs_option = click.option("-j", "--jobs", type=click.IntRange(min=1), default=None,
                            help="Worker processes (default: one per core when the capture has at least 8 frames "

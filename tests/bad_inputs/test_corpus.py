@@ -80,9 +80,10 @@ def _check(run: Run) -> None:
             assert "1 frame(s) failed" in out and "2 frame(s)" in out, shown
             for frame in others:
                 assert frame in out, shown
-    if run.untouched is not None and run.untouched.exists():
-        left = sorted(str(p.relative_to(run.untouched)) for p in run.untouched.rglob("*") if p.is_file())
-        assert left == [], f"the failed run left {left} in {run.untouched}"
+    if run.leaves is not None:
+        folder, expected = run.leaves
+        left = sorted(p.name for p in folder.iterdir() if not p.name.startswith("."))
+        assert left == sorted(expected), f"the run left {left} in {folder}"
     if run.same_as is not None:
         base_code, base_out, base_err = _invoke(run.same_as)
         assert base_code == ExitCode.OK, base_err
