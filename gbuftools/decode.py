@@ -19,7 +19,7 @@ from gbuftools.io import ImageFile, RawTarget, normalise_stored, pick_target, re
 from gbuftools.io.capture import FrameFiles
 from gbuftools.profiles.derive import DERIVES
 from gbuftools.profiles.ops import OPS, OpInputError
-from gbuftools.profiles.schema import ChannelSpec, Profile
+from gbuftools.profiles.schema import ChannelSpec, Profile, TargetSpec
 
 # Float data from a capture may overshoot a closed range by a rounding step
 # (half-float 1.0 + ulp); anything beyond this is an error, never clipped.
@@ -62,11 +62,43 @@ def read_frame_targets(profile: Profile, frame: FrameFiles, target_names: Iterab
         spec = profile.targets[t]
         out[t] = pick_target(images[str(path)], spec.channels, name=t, aliases=spec.aliases,
                              optional=spec.optional_channels)
+        _check_storage(spec, out[t], frame.frame_id)
     sizes = {t: r.size for t, r in out.items()}
     if len(set(sizes.values())) > 1:
         listing = ", ".join(f"{out[t].path.name} {h}x{w}" for t, (h, w) in sizes.items())
         raise CaptureError(f"frame {frame.frame_id}: targets differ in size (height x width): {listing}")
     return out
+
+
+_UNORM_BITS = {"unorm2": 2, "unorm8": 8, "unorm8_srgb": 8, "unorm10": 10, "unorm16": 16}
+_INT_BITS = {"uint8": 8, "uint16": 16}
+
+
+def _check_storage(spec: TargetSpec, raw: RawTarget, frame_id: str) -> None:
+    """Refuse integer image data that cannot hold what the target declares: fewer bits than
+    a UNORM target has, integers for a float32 target (depth, ids), or 16-bit integers for an 8-bit target
+    that are its raw codes (all at most 255, where a 16-bit export holds code x 257; raw codes
+    would all read as code 0). Float data of any width holds every code."""
+    for channel, declared in zip(spec.channels, spec.storage, strict=True):
+        stored = raw.stored_types.get(channel)
+        if stored not in _INT_BITS:
+            continue
+        bits = _INT_BITS[stored]
+        where = (f"{raw.path}: frame {frame_id}: target {spec.name} declares {declared} for channel "
+                 f"{channel}, but the file stores {bits}-bit integers ({stored})")
+        # float16 is also what a profile declares for a target whose engine format depends on
+        # an option (Unity URP's GBuffer2: SNorm, UNorm or half), whose 8-bit export is fine.
+        if declared == "float32":
+            raise CaptureError(f"{where}: values are clipped to [0, 1] and quantised; save the target "
+                               "as a float (half or full) EXR")
+        need = _UNORM_BITS.get(declared)
+        if need is not None and bits < need:
+            raise CaptureError(f"{where}: {need - bits} bit(s) of every value are lost; save the target as "
+                               "16-bit or float")
+        if need is not None and need <= 8 < bits and 0 < int(raw.stored[channel].max()) < 256:
+            raise CaptureError(f"{where} no larger than 255: {need}-bit codes written without the 16-bit "
+                               "scale (v x 257), which would all read as code 0; save it as 8-bit, or as "
+                               "16-bit with every code times 257")
 
 
 def _source(spec: ChannelSpec, raw: RawTarget) -> AnyArray:

@@ -604,9 +604,6 @@ def _png_channels(path: Path) -> np.ndarray:
     return np.stack([data[c] for c in names], axis=-1)
 
 
-_BIT_DEPTH = ("decode.py does not compare the stored type of a file with the target's declared storage: "
-              "8-bit data of a unorm10 target, 16-bit data of a float32 target and 16-bit raw codes of "
-              "a unorm8 id target decode silently with bits (or every label) lost")
 
 
 @case("bits")
@@ -625,7 +622,7 @@ def unorm8_target_saved_as_16_bit_png_off_grid(s: Space) -> list[Run]:
     return _ok(_timing_free(s.evaluate()), same_as=_timing_free(s.evaluate(s.pristine("unreal-gbuffer"))))
 
 
-@case("bits", xfail=_BIT_DEPTH)
+@case("bits")
 def stencil_saved_as_raw_16_bit_codes(s: Space) -> list[Run]:
     # Stencil values 1..4 written into a 16-bit PNG without the UNORM scale read as
     # 1/65535..4/65535, which round to code 0: every label would vanish without a word.
@@ -634,7 +631,7 @@ def stencil_saved_as_raw_16_bit_codes(s: Space) -> list[Run]:
     return _fail_frame(s.evaluate(), BROKEN, str(path), "CustomStencil", "16-bit", "unorm8")
 
 
-@case("bits", xfail=_BIT_DEPTH)
+@case("bits")
 def unorm10_target_saved_as_8_bit_png(s: Space) -> list[Run]:
     path = s.cap / BROKEN / "GBufferA.exr"
     data = _channels(path)
@@ -646,7 +643,7 @@ def unorm10_target_saved_as_8_bit_png(s: Space) -> list[Run]:
     return _fail_frame(args, BROKEN, str(png), "8-bit", "unorm10", out=out)
 
 
-@case("bits", xfail=_BIT_DEPTH)
+@case("bits")
 def float32_depth_saved_as_16_bit_png(s: Space) -> list[Run]:
     path = s.cap / BROKEN / "SceneDepth.exr"
     z = _channels(path)["R"]
