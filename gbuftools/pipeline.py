@@ -41,6 +41,7 @@ from gbuftools.errors import (
     NoMatchingProfileError,
     OutputError,
     OutputExistsError,
+    RulesError,
 )
 from gbuftools.frame import Frame
 from gbuftools.io import read_label_image, read_raw, write_bytes_atomic, write_exr, write_image
@@ -193,6 +194,16 @@ def rules_channels(rules: RuleSet, *, gt_dir: Path | None) -> list[str]:
     return names
 
 
+def refuse_undecodable(rules: RuleSet, profile: Profile, channels: Iterable[str]) -> None:
+    """A channel of ``channels`` (read by the rules) that the profile has no way to decode is
+    the rules' mistake: name the rules file and the key that reads it. (A channel the profile
+    decodes only under an option is left to ``channels_to_decode``, which names the option.)"""
+    for name in channels:
+        if name not in profile.all_channels and name not in profile.all_derived:
+            raise RulesError(f"{rules.path}: {rules.key_of(name)}: profile {profile.id} does not decode "
+                             f"channel {name!r}; it decodes: {', '.join(profile.decodable)}")
+
+
 def frame_truth(frame: Frame, rules: RuleSet, gt_dir: Path | None) -> IndexArray:
     """Truth class indices (0 = none, -1 = ignored) of a decoded frame, as ``evaluate`` reads them:
     the rules' ``[ground_truth]`` channel, or the label image in ``gt_dir``."""
@@ -278,6 +289,7 @@ def evaluate_dir(path: str | Path, *, profile: Profile | str, rules: RuleSet, gt
         raise CaptureError(f"{rules.path}: no ground truth: add a [ground_truth] table or pass --gt-dir")
     if gt is not None and not gt.is_dir():
         raise CaptureError(f"{gt}: ground-truth folder not found")
+    refuse_undecodable(rules, profile, rules_channels(rules, gt_dir=gt))
     cap = open_capture(path, profile, channels=rules_channels(rules, gt_dir=gt), camera=camera)
     names = class_names(rules)
     results = []
@@ -868,6 +880,7 @@ def segment_dir(path: str | Path, out: str | Path, *, profile: Profile, rules: R
     (``fail_fast``: raise at the first; the frames before it stay written). Frames are
     committed one by one and recorded in ``out/gbuf-manifest.json`` as for :func:`decode_dir`,
     so ``resume`` finishes a killed run; ``scheduler`` as for :func:`decode_dir`."""
+    refuse_undecodable(rules, profile, rules.channels)
     wanted = list(rules.channels)
     if "base_color" in profile.channels:
         wanted.append("base_color")

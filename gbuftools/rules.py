@@ -100,6 +100,16 @@ class RuleSet:
     path: str
     digest: str
 
+    def key_of(self, channel: str) -> str:
+        """The key path of the first place this file reads a canonical channel
+        (``classes[1].boxes[0].emissive.r``, or ``ground_truth.channel``), for errors."""
+        for i, c in enumerate(self.classes):
+            for j, b in enumerate(c.boxes):
+                for ref, _, _ in b.bounds:
+                    if ref.split(".")[0] == channel:
+                        return f"classes[{i}].boxes[{j}].{ref}"
+        return "ground_truth.channel"
+
     @property
     def channels(self) -> tuple[str, ...]:
         """Canonical channel names the boxes read, in first-use order."""

@@ -20,7 +20,14 @@ from gbuftools.export.instances import CONNECTIVITY, ID_CHANNELS, find_instances
 from gbuftools.export.yolo import DEFAULT_TOLERANCE
 from gbuftools.io import write_image
 from gbuftools.io.capture import FrameFiles
-from gbuftools.pipeline import classes_document, map_frames, open_capture, resolve_jobs, staged_output
+from gbuftools.pipeline import (
+    classes_document,
+    map_frames,
+    open_capture,
+    refuse_undecodable,
+    resolve_jobs,
+    staged_output,
+)
 from gbuftools.profiles import Profile
 from gbuftools.rules import RuleSet
 
@@ -179,6 +186,7 @@ def export_dir(path: str | Path, out: str | Path, *, profile: Profile, rules: Ru
 
     capture = Path(path)
     out = Path(out)
+    refuse_undecodable(rules, profile, rules.channels)
     channels = list(rules.channels)
     if "base_color" in profile.decodable and "base_color" not in channels:
         channels.append("base_color")

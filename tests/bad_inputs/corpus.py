@@ -821,8 +821,7 @@ def channel_the_profile_cannot_decode(s: Space) -> list[Run]:
                 "it decodes: normal, per_object")
 
 
-@case("rules", xfail="decode.py raises 'profile P does not decode channel C' without the rules file and "
-                     "key path that asked for the channel (the check belongs where the rules meet the profile)")
+@case("rules")
 def channel_the_profile_cannot_decode_names_the_rules_file(s: Space) -> list[Run]:
     path = s.text_copy(RULES, "rules.toml", "{ metallic = [0.50, 1.0] }", "{ emissive.r = [0.5, 1.0] }")
     return _bad(s.evaluate(rules=path), str(path), "classes[1].boxes[0].emissive.r")

@@ -56,7 +56,22 @@ def test_any_mask_traced_exactly_fills_back(mask: np.ndarray) -> None:
     np.testing.assert_array_equal(fill_back(mask, 0.0), mask)
 
 
-@given(arrays(np.bool_, st.tuples(st.integers(1, 16), st.integers(1, 16))))
-def test_simplified_polygons_keep_their_guarantee(mask: np.ndarray) -> None:
-    if mask.any():
-        assert iou(fill_back(mask, DEFAULT_TOLERANCE), mask) >= 0.9
+def on_boundary(mask: np.ndarray) -> np.ndarray:
+    """Pixels with an 8-neighbour of the other value (outside the image counts as background)."""
+    padded = np.pad(mask, 1, constant_values=False)
+    h, w = mask.shape
+    out = np.zeros_like(mask)
+    for dy in (-1, 0, 1):
+        for dx in (-1, 0, 1):
+            out |= padded[1 + dy:1 + dy + h, 1 + dx:1 + dx + w] != mask
+    return out
+
+
+@given(arrays(np.bool_, st.tuples(st.integers(1, 8), st.integers(1, 8))), st.integers(1, 4))
+def test_simplified_polygons_change_only_boundary_pixels(cells: np.ndarray, scale: int) -> None:
+    # Simplifying at 0.5 px may move an edge by one pixel, never more. (No IoU bound holds for
+    # any mask: a 2-pixel-wide sliver of 19 pixels that loses two is at 0.89.) Cells blown up
+    # to blocks give shapes with interiors, where a larger move would show.
+    mask = np.kron(cells, np.ones((scale, scale), bool))
+    changed = fill_back(mask, DEFAULT_TOLERANCE) != mask
+    assert not (changed & ~on_boundary(mask)).any()
