@@ -118,7 +118,9 @@ def _wait(client: Any, future: Any, address: str) -> Any:
             return future.result(timeout=RECOUNT_SECONDS)
         except TimeoutError:
             if future.done():
-                raise  # the task's own TimeoutError
+                # Finished as the wait ran out (a frame recomputed after its worker died
+                # took ~5 s under load), or failed with its own TimeoutError: this raises that.
+                return future.result()
             waited += RECOUNT_SECONDS
             if waited % NO_WORKER_WARNING < RECOUNT_SECONDS and not _call_or_lost(address, client.nthreads):
                 log.warning("the Dask cluster at %s has no worker (this frame has waited %.0f s): dask waits "
