@@ -95,10 +95,18 @@ def _check_storage(spec: TargetSpec, raw: RawTarget, frame_id: str) -> None:
         if need is not None and bits < need:
             raise CaptureError(f"{where}: {need - bits} bit(s) of every value are lost; save the target as "
                                "16-bit or float")
-        if need is not None and need <= 8 < bits and 0 < int(raw.stored[channel].max()) < 256:
-            raise CaptureError(f"{where} no larger than 255: {need}-bit codes written without the 16-bit "
-                               "scale (v x 257), which would all read as code 0; save it as 8-bit, or as "
-                               "16-bit with every code times 257")
+        if need is not None and need <= 8 < bits:
+            values = raw.stored[channel]
+            top = int(values.max())
+            if 0 < top < 256:
+                raise CaptureError(f"{where} no larger than 255: {need}-bit codes written without the 16-bit "
+                                   "scale (v x 257), which would all read as code 0; save it as 8-bit, or as "
+                                   "16-bit with every code times 257")
+            if top >= 256 and not np.any(values & 0xFF):
+                # v << 8 instead of v x 257: 127 of the 256 codes then decode one code lower.
+                raise CaptureError(f"{where} that are all multiples of 256: {need}-bit codes shifted by 8 bits "
+                                   "(v x 256) instead of scaled (v x 257), so half of them read one code low; "
+                                   "save it as 8-bit, or as 16-bit with every code times 257")
 
 
 def _source(spec: ChannelSpec, raw: RawTarget) -> AnyArray:

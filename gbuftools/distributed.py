@@ -250,7 +250,26 @@ def _prepare(plan: Mapping[str, int], setup: Callable[[], None] | None) -> None:
         keep_freed_memory()
         if setup is not None:
             setup()
+        _refuse_shared_workqueue(worker.address, worker.state.nthreads)
         _prepared.append(True)
+
+
+def _refuse_shared_workqueue(address: str, task_threads: int) -> None:
+    """numba's fallback threading layer (workqueue: no OpenMP or TBB on the worker) aborts the
+    process when two threads launch parallel kernels at once, which a worker with several task
+    threads does; say so instead of letting the worker die frame after frame."""
+    if task_threads < 2 or "numba" not in sys.modules:
+        return
+    import numba
+
+    try:
+        layer = numba.threading_layer()
+    except ValueError:  # no parallel kernel has run in this process yet
+        return
+    if layer == "workqueue":
+        raise SchedulerError(f"Dask worker {address} runs {task_threads} task threads, but numba's threading "
+                             "layer there is workqueue, which aborts when two threads run kernels at once: "
+                             "start the workers with --nthreads 1, or install tbb (or libgomp) on them")
 
 
 def _run(plan: Mapping[str, int], setup: Callable[[], None] | None, fn: Callable[..., Any],

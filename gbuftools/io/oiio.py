@@ -81,7 +81,9 @@ def write_image(path: Path, pixels: AnyArray) -> None:
     with atomic_path(path) as tmp:
         out = oiio.ImageOutput.create(str(tmp))
         if out is None or not out.open(str(tmp), spec):
-            raise OutputError(f"{path}: cannot write image: {oiio.geterror().strip()}")
+            # A failed open is queued on the ImageOutput, a writer that cannot be made globally.
+            reason = (out.geterror() if out is not None else "") or oiio.geterror()
+            raise OutputError(f"{path}: cannot write image: {_one_line(reason) or 'no writer for this file type'}")
         ok = out.write_image(np.ascontiguousarray(arr))
         closed = out.close()
         # On a full disk both calls can report success: the short write (ENOSPC from the

@@ -632,6 +632,14 @@ def stencil_saved_as_raw_16_bit_codes(s: Space) -> list[Run]:
 
 
 @case("bits")
+def unorm8_target_saved_as_16_bit_shifted_codes(s: Space) -> list[Run]:
+    # v << 8 instead of v x 257: half of the codes would decode one code low, without a word.
+    path = s.cap / BROKEN / "GBufferB.png"
+    write_image(path, (_png_channels(path).astype(np.uint16) << 8).astype(np.uint16))
+    return _fail_frame(s.evaluate(), BROKEN, str(path), "GBufferB", "multiples of 256", "unorm8")
+
+
+@case("bits")
 def unorm10_target_saved_as_8_bit_png(s: Space) -> list[Run]:
     path = s.cap / BROKEN / "GBufferA.exr"
     data = _channels(path)

@@ -7,6 +7,7 @@ import os
 import shutil
 import signal
 import socket
+import subprocess
 import sys
 from collections.abc import Iterator
 from pathlib import Path
@@ -362,3 +363,24 @@ def test_a_run_waits_for_workers_that_join_late(captures: dict[str, Path], monke
         empty.close()
     assert _scores(remote) == _scores(list(map_frames(cap, job, 1)))
     assert any("has no worker" in r.getMessage() for r in caplog.records)
+
+
+def test_a_worker_with_several_task_threads_on_numbas_workqueue_layer_is_refused() -> None:
+    # workqueue aborts the process when two threads launch parallel kernels at once; a worker
+    # with several task threads would die frame after frame. Run in a process of its own, as
+    # numba picks its threading layer once.
+    script = (
+        "from gbuftools.pipeline import warm_up\n"
+        "from gbuftools.distributed import _refuse_shared_workqueue\n"
+        "from gbuftools.errors import SchedulerError\n"
+        "warm_up()\n"
+        "_refuse_shared_workqueue('tcp://w:1', 1)\n"
+        "try:\n"
+        "    _refuse_shared_workqueue('tcp://w:1', 4)\n"
+        "except SchedulerError as err:\n"
+        "    print(err)\n"
+    )
+    env = {**os.environ, "NUMBA_THREADING_LAYER": "workqueue"}
+    done = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert "runs 4 task threads" in done.stdout and "--nthreads 1" in done.stdout, done.stdout
