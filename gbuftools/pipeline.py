@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import errno
 import itertools
 import json
 import logging
@@ -12,15 +13,17 @@ import secrets
 import shutil
 import signal
 import sys
+import tempfile
 import time
 import warnings
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from gbuftools._hash import HASH
 from gbuftools._malloc import keep_freed_memory
 from gbuftools._typing import AnyArray, IndexArray
 from gbuftools.channels import CHANNELS
@@ -68,6 +71,9 @@ from gbuftools.profiles import OPS, Profile, discover, load_profile
 from gbuftools.report import FrameResult, Report
 from gbuftools.rules import RuleSet
 
+if TYPE_CHECKING:
+    from gbuftools.io.remote import RemoteCapture, RemoteOutput
+
 log = logging.getLogger("gbuftools")
 
 Progress = Callable[[str], None]
@@ -80,6 +86,12 @@ class Capture:
 
     ``channels`` limits decoding to what a job needs, so only the targets
     holding those channels are ever opened.
+
+    A capture behind an fsspec URL has ``remote`` set, ``path`` ``Path()`` and frame paths
+    relative to the capture; each frame is read through local copies of its files
+    (:meth:`local`). ``extras`` maps a frame id to the other files of the capture its read
+    needs (camera files, the final image), taken from the listing at open time so that no
+    worker asks the store for a file that is not there.
     """
 
     path: Path
@@ -88,6 +100,15 @@ class Capture:
     channels: tuple[str, ...]
     camera: Mapping[str, float] = field(default_factory=dict)
     requested: bool = True
+    remote: RemoteCapture | None = None
+    extras: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
+    # Set on the local stand-in of a URL capture's frame (see local()): the URL its copies came from.
+    source: str | None = None
+
+    @property
+    def where(self) -> str:
+        """The capture as messages and manifests name it: its URL, or its folder."""
+        return self.remote.url if self.remote is not None else str(self.path)
 
     @property
     def targets(self) -> list[str]:
@@ -105,8 +126,47 @@ class Capture:
         channels = tuple(n for n in self.channels if not set(self.profile.targets_for({n})) & absent)
         return channels, [t for t in self.targets if t not in absent]
 
+    def _shown(self, path: Path) -> str:
+        # A URL capture's frame is read from copies in a folder marked by the fetch; name the URL.
+        if self.source is None:
+            return str(path)
+        return f"{self.source.rstrip('/')}/{path.relative_to(self.path).as_posix()}"
+
+    def input_names(self, frame: FrameFiles, *, image: bool = True) -> list[str]:
+        """Relative names of the files of a URL capture that a frame's read needs: the targets
+        read, its camera files and (unless not ``image``) its final image, as listed. Without the
+        image they are the inputs a manifest records (those of _frame_inputs)."""
+        _, targets = self._plan(frame)
+        names = [frame.files[t].as_posix() for t in targets if t in frame.files]
+        extras = [n for n in self.extras.get(frame.frame_id, ()) if image or n.endswith("camera.json")]
+        return list(dict.fromkeys([*names, *extras]))
+
+    @contextlib.contextmanager
+    def local(self, frame: FrameFiles, *, every_file: bool = False) -> Iterator[tuple[Capture, FrameFiles]]:
+        """This capture and frame on local files: themselves for a local capture; for a URL, a
+        capture and frame on copies of the frame's files (those its read needs, or with
+        ``every_file`` every target file it has), which exist for the block's length only (one
+        frame of local disk). A GbufError raised in the block names the URL, not the copies."""
+        if self.remote is None:
+            yield self, frame
+            return
+        names = self.input_names(frame)
+        if every_file:
+            names = list(dict.fromkeys([*(p.as_posix() for p in frame.files.values()), *names]))
+        with self.remote.fetch(names) as got:
+            yield (dataclasses.replace(self, path=got.root, remote=None, extras={}, source=self.remote.url),
+                   got.frame(frame))
+
     def read(self, frame: FrameFiles, timing: dict[str, float] | None = None) -> Frame:
-        """Read and decode one frame; stage times go into ``timing`` when given."""
+        """Read and decode one frame; stage times go into ``timing`` when given (for a URL
+        capture, "read" includes the download)."""
+        if self.remote is not None:
+            t0 = time.perf_counter()
+            with self.local(frame) as (cap, local):
+                decoded = cap.read(local, timing)
+            if timing is not None:
+                timing["read"] = time.perf_counter() - t0 - timing.get("decode", 0.0)
+            return decoded
         t0 = time.perf_counter()
         channels, targets = self._plan(frame)
         raw = read_frame_targets(self.profile, frame, targets)
@@ -114,11 +174,16 @@ class Capture:
         for target in raw.values():
             if target.lossy:
                 warnings.warn(LossyCompressionWarning(
-                    f"{target.path}: lossy EXR compression shifts material values (by up to 0.03 "
+                    f"{self._shown(target.path)}: lossy EXR compression shifts material values (by up to 0.03 "
                     "in roughness/metallic/specular on a test frame) and so mask labels; capture "
                     "with ZIP, PIZ or no compression"), stacklevel=2)
         t1 = time.perf_counter()
         decoded = decode(self.profile, raw, camera=camera, channels=channels, frame_id=frame.frame_id)
+        if self.source is not None:
+            # The frame's sources name the capture's files, not the copies (gone soon). Frame is
+            # frozen and its __post_init__ rebuilds its channels, so replace() cannot be used.
+            sources = {t: self._shown(Path(p)) for t, p in decoded.meta.sources.items()}
+            object.__setattr__(decoded, "meta", dataclasses.replace(decoded.meta, sources=sources))
         if timing is not None:
             timing["read"] = t1 - t0
             timing["decode"] = time.perf_counter() - t1
@@ -134,13 +199,16 @@ class Capture:
 
 def open_capture(path: str | Path, profile: Profile | str, *, channels: Iterable[str] | None = None,
                  camera: Mapping[str, float] | None = None,
-                 options: Mapping[str, str] | None = None) -> Capture:
+                 options: Mapping[str, str] | None = None,
+                 storage_options: Mapping[str, Any] | None = None) -> Capture:
     """Find the frames of a capture folder.
 
     Parameters
     ----------
     path
-        The capture folder (flat ``<frame>_GBufferA.exr`` or ``<frame>/GBufferA.exr``).
+        The capture folder (flat ``<frame>_GBufferA.exr`` or ``<frame>/GBufferA.exr``), or an
+        fsspec URL of one (``s3://bucket/cap``, ``memory://cap``; needs fsspec and the
+        protocol's package), whose frames are then read one at a time through local copies.
     profile
         A loaded profile or a profile id.
     channels
@@ -149,6 +217,8 @@ def open_capture(path: str | Path, profile: Profile | str, *, channels: Iterable
         Camera parameters that override the capture's ``camera.json``.
     options
         Profile options, when ``profile`` is an id.
+    storage_options
+        For a URL: options of its fsspec file system (credentials, endpoint…).
 
     Examples
     --------
@@ -158,22 +228,60 @@ def open_capture(path: str | Path, profile: Profile | str, *, channels: Iterable
     keep_freed_memory()
     prof = _profile(profile, options)
     names = tuple(channels_to_decode(prof, channels))
-    frames = _frames(prof, path, prof.targets_for(set(names)))
+    path = local_or_url(path)
+    remote, extras = None, {}
+    if isinstance(path, str):
+        from gbuftools.io.remote import RemoteCapture
+
+        remote = RemoteCapture(path, dict(storage_options or {}))
+        listing = remote.listing()
+        frames = _frames(prof, Path(), prof.targets_for(set(names)), listing=listing, where=path)
+        present = set(listing)
+        extras = {f.frame_id: _extra_names(prof, f, present) for f in frames}
+    else:
+        frames = _frames(prof, path, prof.targets_for(set(names)))
     for frame in frames:
         for refusal in prof.refuse:
             if refusal.target in frame.files:
-                raise CaptureError(f"{frame.files[refusal.target]}: frame {frame.frame_id} cannot be "
+                shown = remote.where(frame.files[refusal.target].as_posix()) if remote else frame.files[refusal.target]
+                raise CaptureError(f"{shown}: frame {frame.frame_id} cannot be "
                                    f"decoded by profile {prof.id}: {refusal.reason}")
-    return Capture(Path(path), prof, tuple(frames), names, dict(camera or {}), channels is not None)
+    return Capture(Path() if remote else path, prof, tuple(frames), names, dict(camera or {}), channels is not None,
+                   remote=remote, extras=extras)
+
+
+def local_or_url(path: str | Path) -> Path | str:
+    """A capture or output argument as the library handles it: an fsspec URL stays a str
+    (``file://`` ones become the local path they name), anything else becomes a Path."""
+    from gbuftools.io.remote import is_url, local_path
+
+    if isinstance(path, str) and is_url(path):
+        return local_path(path) or path
+    return Path(path)
+
+
+def _extra_names(prof: Profile, frame: FrameFiles, present: set[str]) -> tuple[str, ...]:
+    """Relative names of a URL capture's files besides its targets that a frame's read or export
+    may open (its camera files and final image, looked up as camera_for and find_image do), of
+    those the capture holds."""
+    names = ["camera.json", f"{frame.frame_id}_camera.json"]
+    if frame.folder != Path():
+        names.append(f"{frame.folder.as_posix()}/camera.json")
+    if prof.image is not None:
+        for template in prof.image.files:
+            stem = template.replace("{frame}", frame.frame_id)
+            names += [f"{stem}.{x}" for e in prof.image.extensions for x in (e, e.upper())]
+    return tuple(n for n in dict.fromkeys(names) if n in present)
 
 
 def _profile(profile: Profile | str, options: Mapping[str, str] | None = None) -> Profile:
     return load_profile(profile, options=dict(options or {})) if isinstance(profile, str) else profile
 
 
-def _frames(profile: Profile, path: str | Path, needed: Iterable[str]) -> list[FrameFiles]:
+def _frames(profile: Profile, path: str | Path, needed: Iterable[str], *, listing: Iterable[str] | None = None,
+            where: str | None = None) -> list[FrameFiles]:
     return find_frames(Path(path), {t: s.files for t, s in profile.targets.items()}, profile.extensions,
-                       needed=needed, profile_id=profile.id)
+                       needed=needed, profile_id=profile.id, listing=listing, where=where)
 
 
 def label_file(gt_dir: Path, frame_id: str) -> Path:
@@ -221,6 +329,9 @@ def score_frame(capture: Capture, frame: FrameFiles, rules: RuleSet, *, gt_dir: 
                 boundary_tolerance: int | None = DEFAULT_BOUNDARY_TOLERANCE) -> tuple[Frame, LabelMap, FrameResult]:
     """Read, decode, classify and score one frame; boundary counts at ``boundary_tolerance`` px
     unless it is None."""
+    if capture.remote is not None:
+        with capture.local(frame) as (cap, local):
+            return score_frame(cap, local, rules, gt_dir=gt_dir, boundary_tolerance=boundary_tolerance)
     timing: dict[str, float] = {}
     decoded = capture.read(frame, timing)
     t0 = time.perf_counter()
@@ -262,7 +373,8 @@ def evaluate_dir(path: str | Path, *, profile: Profile | str, rules: RuleSet, gt
                  camera: Mapping[str, float] | None = None, progress: Progress | None = None,
                  boundary_tolerance: int | None = DEFAULT_BOUNDARY_TOLERANCE, fail_fast: bool = False,
                  jobs: int | None = 1, manifest: str | Path | None = None, resume: bool = False,
-                 overwrite: bool = False, scheduler: str | None = None) -> Report:
+                 overwrite: bool = False, scheduler: str | None = None,
+                 storage_options: Mapping[str, Any] | None = None) -> Report:
     """Score every frame of a capture against its ground truth.
 
     Truth comes from the rules' ``[ground_truth]`` channel, or from label
@@ -282,6 +394,9 @@ def evaluate_dir(path: str | Path, *, profile: Profile | str, rules: RuleSet, gt
     ``resume`` takes the frames done and unchanged from it and scores the rest, giving the
     report of an uninterrupted run except the timing fields. An existing manifest is refused
     unless ``resume`` or ``overwrite`` is given.
+
+    ``path`` may be an fsspec URL (``storage_options`` go to its file system, see
+    :func:`open_capture`), and so may ``manifest`` (see :func:`remote_output`).
     """
     profile = _profile(profile)
     gt = Path(gt_dir) if gt_dir is not None else None
@@ -290,7 +405,8 @@ def evaluate_dir(path: str | Path, *, profile: Profile | str, rules: RuleSet, gt
     if gt is not None and not gt.is_dir():
         raise CaptureError(f"{gt}: ground-truth folder not found")
     refuse_undecodable(rules, profile, rules_channels(rules, gt_dir=gt))
-    cap = open_capture(path, profile, channels=rules_channels(rules, gt_dir=gt), camera=camera)
+    cap = open_capture(path, profile, channels=rules_channels(rules, gt_dir=gt), camera=camera,
+                       storage_options=storage_options)
     names = class_names(rules)
     results = []
     failed = []
@@ -310,9 +426,13 @@ def evaluate_dir(path: str | Path, *, profile: Profile | str, rules: RuleSet, gt
         run = make_settings("evaluate", profile=profile, rules=rules, options={
             "camera": dict(sorted((camera or {}).items())), "ground_truth": str(gt) if gt else None,
             "boundary_tolerance": boundary_tolerance})
-        state, _, _ = _run_frames(cap, Path(manifest), run, ("score", rules, gt, boundary_tolerance, True), gt=gt,
-                                  overwrite=overwrite, resume=resume, fail_fast=fail_fast, progress=progress,
-                                  jobs=jobs, scheduler=scheduler)
+        parent, name = _split(manifest)
+        # Scoring workers write no file, so a cluster may score into a manifest at a URL.
+        with remote_output(parent) if isinstance(parent, str) else \
+                contextlib.nullcontext((parent, None)) as (folder, remote):
+            state, _, _ = _run_frames(cap, folder / name, run, ("score", rules, gt, boundary_tolerance, True), gt=gt,
+                                      overwrite=overwrite, resume=resume, fail_fast=fail_fast, progress=progress,
+                                      jobs=jobs, scheduler=scheduler, out=remote)
         for frame in cap.frames:
             record = state.frames[frame.frame_id]
             if record["status"] == "done":
@@ -331,9 +451,24 @@ def evaluate_dir(path: str | Path, *, profile: Profile | str, rules: RuleSet, gt
     )
 
 
-def report_manifest(report: Path) -> Path:
-    """The manifest of an evaluation whose report goes to ``report``: ``<stem>.gbuf-manifest.json`` beside it."""
-    return report.with_name(f"{report.stem}.{MANIFEST}")
+def report_manifest(report: str | Path) -> str | Path:
+    """The manifest of an evaluation whose report goes to ``report``: ``<stem>.gbuf-manifest.json`` beside it
+    (a URL for a report at a URL)."""
+    parent, name = _split(report)
+    manifest = f"{Path(name).stem}.{MANIFEST}"
+    if isinstance(parent, Path):
+        return parent / manifest
+    return f"{parent}{manifest}" if parent.endswith("/") else f"{parent}/{manifest}"
+
+
+def _split(path: str | Path) -> tuple[str | Path, str]:
+    """The folder (a Path, or a URL for an fsspec URL) and the name of a file."""
+    target = local_or_url(path)
+    if isinstance(target, Path):
+        return target.parent, target.name
+    head, _, name = target.rstrip("/").rpartition("/")
+    # memory://report.json: the folder is the file system's root.
+    return (f"{head}/" if head.endswith(":/") else head), name
 
 
 def _result_doc(result: FrameResult) -> dict[str, Any]:
@@ -428,6 +563,34 @@ def _hash_inputs(cap: Capture, frame: FrameFiles, gt: Path | None = None) -> dic
                            f"it in the manifest: {err.strerror or err}") from err
 
 
+def _input_facts(cap: Capture, lcap: Capture, frame: FrameFiles, gt: Path | None = None) -> dict[str, dict[str, Any]]:
+    """The manifest facts of a frame's inputs, read on its local files (``lcap``, ``frame``). For a
+    URL capture (``cap.remote``) the copies' mtime is their download time: the store's version
+    token (ETag, generation, modification time) is recorded instead, with the size and hash."""
+    facts = _hash_inputs(lcap, frame, gt)
+    if cap.remote is None:
+        return facts
+    # The copies are the files under the fetched folder; a label image (--gt-dir) is local.
+    remote_names = [n for n in facts if not Path(n).is_absolute() and (lcap.path / n).is_file()]
+    versions = cap.remote.stat(remote_names)
+    return {rel: ({"size": f["size"], "version": versions[rel]["version"], HASH: f[HASH]} if rel in versions else f)
+            for rel, f in facts.items()}
+
+
+def _remote_inputs_unchanged(recorded: Mapping[str, Mapping[str, Any]], names: list[str],
+                             listed: Mapping[str, Mapping[str, Any]]) -> dict[str, dict[str, Any]] | None:
+    """The recorded input facts of a URL capture's frame when its inputs (``names``) are the recorded
+    ones with the recorded size and version in the capture's listing ``listed``, else None. A file
+    added or gone is a change; so is a new version of equal size (redoing the frame is correct, and
+    cheaper than fetching it to compare hashes)."""
+    if sorted(names) != sorted(recorded) or any(n not in listed for n in names):
+        return None
+    for rel in names:
+        if (listed[rel]["size"], listed[rel]["version"]) != (recorded[rel].get("size"), recorded[rel].get("version")):
+            return None
+    return {rel: dict(recorded[rel]) for rel in names}
+
+
 def _stage(staging: Path, name: str, frame_id: str, write: Callable[[Path], None]) -> dict[str, Any]:
     """Write one output of a frame into the staging folder and return its size and content hash.
 
@@ -452,38 +615,59 @@ def _frame_task(cap: Capture, job: tuple[Any, ...], index: int) -> tuple[str, An
     kind, *args = job
     frame = cap.frames[index]
     try:
-        if kind == "score":
-            rules, gt, tolerance, *record = args
-            result = score_frame(cap, frame, rules, gt_dir=gt, boundary_tolerance=tolerance)[2]
-            if not (record and record[0]):
-                return frame.frame_id, result, None
-            t0 = time.perf_counter()
-            facts = _hash_inputs(cap, frame, gt)
-            return frame.frame_id, (result, facts, time.perf_counter() - t0), None
-        staging = args[0]
-        seconds: dict[str, float] = {}
-        decoded = cap.read(frame, seconds)
-        writes: dict[str, Callable[[Path], None]]
-        if kind == "decode":
-            channels = frame_to_exr_channels(decoded)
-            writes = {f"{frame.frame_id}.exr": lambda p: write_exr(p, channels)}
-        else:
-            rules = args[1]
-            t0 = time.perf_counter()
-            label_map, _ = classify(decoded, rules)
-            overlay = preview(decoded, label_map, rules)
-            seconds["classify"] = time.perf_counter() - t0
-            writes = {f"{frame.frame_id}.png": lambda p: write_image(p, label_map.labels),
-                      f"{frame.frame_id}_preview.png": lambda p: write_image(p, overlay)}
-        t0 = time.perf_counter()
-        outputs = {name: _stage(staging, name, frame.frame_id, write) for name, write in writes.items()}
-        t1 = time.perf_counter()
-        inputs = _hash_inputs(cap, frame)
-        seconds["write"] = t1 - t0
-        seconds["hash_inputs"] = time.perf_counter() - t1
-        return frame.frame_id, {"inputs": inputs, "outputs": outputs, "seconds": seconds}, None
+        # One fetch per frame for a URL capture: its read and its input hashing use the copies.
+        t_fetch = time.perf_counter()
+        with cap.local(frame) as (lcap, lframe):
+            fetched = time.perf_counter() - t_fetch
+            return _frame_work(cap, lcap, lframe, kind, args, fetched)
     except CaptureError as err:
+        cause = err.__cause__
+        if cap.remote is not None and isinstance(cause, OSError) and cause.errno in (errno.ENOSPC, errno.EDQUOT):
+            # A full local disk would fail every frame in turn: it ends the run instead.
+            raise OutputError(f"{err}; the local disk that holds each frame's copies "
+                              f"({cap.remote.cache or tempfile.gettempdir()}) is full: free space there or set "
+                              "TMPDIR to a larger folder") from err
         return frame.frame_id, None, err
+
+
+def _frame_work(cap: Capture, lcap: Capture, frame: FrameFiles, kind: str, args: list[Any],
+                fetched: float) -> tuple[str, Any, CaptureError | None]:
+    """_frame_task's work on one frame's local files (``lcap``, ``frame``); ``cap`` is the run's
+    capture, a URL one when the files are copies fetched in ``fetched`` seconds."""
+    if kind == "score":
+        rules, gt, tolerance, *record = args
+        result = score_frame(lcap, frame, rules, gt_dir=gt, boundary_tolerance=tolerance)[2]
+        if cap.remote is not None:
+            result.timing["read"] = result.timing.get("read", 0.0) + fetched
+        if not (record and record[0]):
+            return frame.frame_id, result, None
+        t0 = time.perf_counter()
+        facts = _input_facts(cap, lcap, frame, gt)
+        return frame.frame_id, (result, facts, time.perf_counter() - t0), None
+    staging = args[0]
+    seconds: dict[str, float] = {}
+    decoded = lcap.read(frame, seconds)
+    if cap.remote is not None:
+        seconds["read"] += fetched
+    writes: dict[str, Callable[[Path], None]]
+    if kind == "decode":
+        channels = frame_to_exr_channels(decoded)
+        writes = {f"{frame.frame_id}.exr": lambda p: write_exr(p, channels)}
+    else:
+        rules = args[1]
+        t0 = time.perf_counter()
+        label_map, _ = classify(decoded, rules)
+        overlay = preview(decoded, label_map, rules)
+        seconds["classify"] = time.perf_counter() - t0
+        writes = {f"{frame.frame_id}.png": lambda p: write_image(p, label_map.labels),
+                  f"{frame.frame_id}_preview.png": lambda p: write_image(p, overlay)}
+    t0 = time.perf_counter()
+    outputs = {name: _stage(staging, name, frame.frame_id, write) for name, write in writes.items()}
+    t1 = time.perf_counter()
+    inputs = _input_facts(cap, lcap, frame)
+    seconds["write"] = t1 - t0
+    seconds["hash_inputs"] = time.perf_counter() - t1
+    return frame.frame_id, {"inputs": inputs, "outputs": outputs, "seconds": seconds}, None
 
 
 def map_frames(capture: Capture, job: tuple[Any, ...], jobs: int, task: FrameTask | None = None, *,
@@ -496,6 +680,15 @@ def map_frames(capture: Capture, job: tuple[Any, ...], jobs: int, task: FrameTas
     workers run the frames instead and ``jobs`` is ignored: see :mod:`gbuftools.distributed`.
     The capture and any paths in ``job`` must be on a file system the workers share."""
     task = task or _frame_task
+    if capture.remote is not None and capture.remote.url.lower().startswith("memory://") and \
+            (jobs > 1 or scheduler is not None):
+        # fsspec's memory file system lives in this process: another would find the capture empty.
+        if scheduler is not None:
+            raise CaptureError(f"{capture.remote.url}: a memory:// capture lives in this process only; the "
+                               "cluster's workers cannot read it (run without --scheduler)")
+        log.warning("%s: a memory:// capture lives in this process only: its frames are read here, not by %d "
+                    "worker processes", capture.remote.url, jobs)
+        jobs = 1
     if scheduler is not None:
         from dataclasses import replace
 
@@ -503,12 +696,14 @@ def map_frames(capture: Capture, job: tuple[Any, ...], jobs: int, task: FrameTas
 
         # A worker runs in a folder of its own: it gets every path absolute (the jobs hold
         # theirs, output and label folders, as top-level items).
-        capture = replace(capture, path=capture.path.absolute(), frames=tuple(
-            replace(f, files={t: p.absolute() for t, p in f.files.items()}, folder=f.folder.absolute())
-            for f in capture.frames))
+        # A URL capture's paths are relative to its URL on purpose: workers fetch from the store.
+        if capture.remote is None:
+            capture = replace(capture, path=capture.path.absolute(), frames=tuple(
+                replace(f, files={t: p.absolute() for t, p in f.files.items()}, folder=f.folder.absolute())
+                for f in capture.frames))
         job = tuple(item.absolute() if isinstance(item, Path) else item for item in job)
         yield from map_tasks(scheduler, task, (capture, job), [f.frame_id for f in capture.frames],
-                             setup=warm_up, where=str(capture.path))
+                             setup=warm_up, where=capture.where)
         return
     if jobs == 1:
         warm_up()
@@ -527,7 +722,7 @@ def map_frames(capture: Capture, job: tuple[Any, ...], jobs: int, task: FrameTas
         try:
             yield from pool.map(_worker_task, range(len(capture.frames)))
         except concurrent.futures.process.BrokenProcessPool as err:
-            raise CaptureError(f"{capture.path}: a worker process died ({err}); rerun with --jobs 1 to see "
+            raise CaptureError(f"{capture.where}: a worker process died ({err}); rerun with --jobs 1 to see "
                                "the frame that kills it") from err
         finally:
             pool.shutdown(cancel_futures=True)
@@ -543,7 +738,7 @@ def _refuse_linked_folders(out: Path, names: Iterable[str]) -> None:
                               f"into folders inside {out}: remove the link or choose another --output")
 
 
-def _refuse_shared_names(folder: Path, frames: Iterable[FrameFiles], files: Callable[[FrameFiles], list[str]],
+def _refuse_shared_names(folder: Path | str, frames: Iterable[FrameFiles], files: Callable[[FrameFiles], list[str]],
                          fixed: Iterable[str]) -> None:
     """Refuse a run in which two frames, or a frame and the run itself, would write one file
     (frames ``f`` and ``f_preview`` of segment): one would silently replace the other."""
@@ -552,8 +747,13 @@ def _refuse_shared_names(folder: Path, frames: Iterable[FrameFiles], files: Call
         for name in files(frame):
             other = owner.setdefault(name, f"frame {frame.frame_id}")
             if other != f"frame {frame.frame_id}":
-                raise OutputError(f"{folder / name}: {other} and frame {frame.frame_id} would both write this "
+                raise OutputError(f"{_in(folder, name)}: {other} and frame {frame.frame_id} would both write this "
                                   "file; rename one of them")
+
+
+def _in(folder: Path | str, name: str) -> str:
+    """A file of a folder or of a URL (``Path`` would fold a URL's ``//``), for messages."""
+    return str(folder / name) if isinstance(folder, Path) else f"{folder.rstrip('/')}/{name}"
 
 
 @contextlib.contextmanager
@@ -591,12 +791,39 @@ def staged_output(out: Path, names: Iterable[str], *, overwrite: bool,
         shutil.rmtree(staging, ignore_errors=True)
 
 
-def write_report(report: Report, path: Path, *, overwrite: bool = False) -> None:
-    """Write a report's JSON document atomically, refusing to replace a file unless asked."""
+def refuse_existing_url(url: str, *, overwrite: bool) -> None:
+    """Refuse, before a run, a report file at a URL that exists unless ``overwrite`` (``file://``
+    URLs: as a local file)."""
+    parent, name = _split(url)
+    if isinstance(parent, Path):
+        if (parent / name).exists() and not overwrite:
+            raise OutputExistsError(f"{parent / name}: exists already; pass --overwrite to replace it")
+        return
+    from gbuftools.io.remote import RemoteOutput
+
+    with RemoteOutput(parent) as out:
+        if out.exists(name) and not overwrite:
+            raise OutputExistsError(f"{out.where(name)}: exists already; pass --overwrite to replace it")
+
+
+def write_report(report: Report, path: str | Path, *, overwrite: bool = False) -> None:
+    """Write a report's JSON document atomically, refusing to replace a file unless asked; ``path``
+    may be an fsspec URL, where the report is uploaded whole (see :func:`remote_output`)."""
+    data = (json.dumps(report.to_dict(), indent=2, allow_nan=False) + "\n").encode()
+    parent, name = _split(path)
+    if isinstance(parent, str):
+        from gbuftools.io.remote import RemoteOutput
+
+        with RemoteOutput(parent) as out:
+            if out.exists(name) and not overwrite:
+                raise OutputExistsError(f"{out.where(name)}: exists already; pass --overwrite to replace it")
+            out.publish_bytes(name, data)
+        return
+    path = Path(path)
     if path.exists() and not overwrite:
         raise OutputExistsError(f"{path}: exists already; pass --overwrite to replace it")
     try:
-        write_bytes_atomic(path, (json.dumps(report.to_dict(), indent=2, allow_nan=False) + "\n").encode())
+        write_bytes_atomic(path, data)
     except OSError as err:
         raise OutputError(f"{path}: cannot write the report: {err.strerror or err}") from err
 
@@ -627,22 +854,48 @@ def _summary(state: RunState) -> dict[str, Any]:
 
 
 def _kept_frames(cap: Capture, state: RunState, folder: Path, files: Callable[[FrameFiles], list[str]],
-                 gt: Path | None) -> dict[str, dict[str, Any]]:
+                 gt: Path | None, out: RemoteOutput | None = None) -> dict[str, dict[str, Any]]:
     """Frames of an earlier run that need no redoing: done, inputs unchanged, outputs intact."""
     kept = {}
+    # A URL capture's inputs are checked against one listing, not a request per file.
+    listed = cap.remote.listing_facts() if cap.remote is not None else {}
     for frame in cap.frames:
         record = state.frames.get(frame.frame_id)
         if record is None or record.get("status") != "done":
             continue
-        now = inputs_unchanged(record.get("inputs", {}), cap.path, _frame_inputs(cap, frame, gt))
+        if cap.remote is None:
+            now = inputs_unchanged(record.get("inputs", {}), cap.path, _frame_inputs(cap, frame, gt))
+        else:
+            now = _remote_frame_unchanged(cap, frame, record.get("inputs", {}), listed, gt)
         outputs = record.get("outputs", {})
-        if now is None or sorted(outputs) != sorted(files(frame)) or not outputs_intact(outputs, folder):
+        if now is None or sorted(outputs) != sorted(files(frame)) or not _intact(outputs, folder, out):
             continue
         kept[frame.frame_id] = {**record, "inputs": now}
     return kept
 
 
-def _drop_vanished(folder: Path, state: RunState, current: set[str]) -> None:
+def _remote_frame_unchanged(cap: Capture, frame: FrameFiles, recorded: Mapping[str, Mapping[str, Any]],
+                            listed: Mapping[str, Mapping[str, Any]],
+                            gt: Path | None) -> dict[str, dict[str, Any]] | None:
+    """inputs_unchanged for a URL capture's frame: its files by the listing's versions, its label image locally."""
+    in_store = {k: v for k, v in recorded.items() if "version" in v}
+    now = _remote_inputs_unchanged(in_store, cap.input_names(frame, image=False), listed)
+    labels = []
+    if gt is not None:
+        with contextlib.suppress(CaptureError):
+            labels.append(label_file(gt, frame.frame_id))
+    here = inputs_unchanged({k: v for k, v in recorded.items() if k not in in_store}, Path(), labels)
+    return None if now is None or here is None else {**now, **here}
+
+
+def _intact(outputs: Mapping[str, Mapping[str, Any]], folder: Path, out: RemoteOutput | None) -> bool:
+    """outputs_intact, for the files at a URL output (each hashed as it streams from the store)."""
+    if out is None:
+        return outputs_intact(outputs, folder)
+    return all(out.facts(name) == {"size": facts.get("size"), HASH: facts.get(HASH)} for name, facts in outputs.items())
+
+
+def _drop_vanished(folder: Path, state: RunState, current: set[str], out: RemoteOutput | None = None) -> None:
     """Frames gone from the capture leave the manifest; their outputs are deleted when they are
     still the files the manifest recorded (a file changed since is left alone)."""
     for frame_id, record in state.frames.items():
@@ -650,6 +903,11 @@ def _drop_vanished(folder: Path, state: RunState, current: set[str]) -> None:
             continue
         removed = []
         for name, facts in record.get("outputs", {}).items():
+            if out is not None:
+                if Path(name).name == name and _intact({name: facts}, folder, out):
+                    out.remove(name)
+                    removed.append(name)
+                continue
             path = folder / name
             if Path(name).name == name and path.is_file() and outputs_intact({name: facts}, folder):
                 try:
@@ -673,61 +931,89 @@ def _run_frames(cap: Capture, manifest: Path, run: dict[str, Any], job: tuple[An
                 files: Callable[[FrameFiles], list[str]] | None = None, aggregates: Mapping[str, bytes] | None = None,
                 gt: Path | None = None, overwrite: bool, resume: bool, fail_fast: bool,
                 progress: Progress | None, jobs: int | None,
-                scheduler: str | None = None) -> tuple[RunState, list[tuple[str, str]], tuple[str, ...]]:
+                scheduler: str | None = None,
+                out: RemoteOutput | None = None) -> tuple[RunState, list[tuple[str, str]], tuple[str, ...]]:
     """Run a job over the frames, committing each as it comes: its files move from staging into
     the manifest's folder and its record is appended to the journal, in frame order. At the end
     (or on an error or signal, as far as the disk allows) the journal is compacted into the
     manifest. ``files`` names a frame's outputs (None: the job writes none, as scoring);
     ``aggregates`` are files written whole at the end. ``resume`` keeps the frames done and
-    unchanged; without ``resume`` or ``overwrite`` an earlier run or existing outputs are refused."""
+    unchanged; without ``resume`` or ``overwrite`` an earlier run or existing outputs are refused.
+
+    With ``out`` (an output at a URL) ``manifest`` and the journal are in ``out.work``: each
+    committed file is published from ``out.staging`` as it comes, the manifest at the start, at
+    the end and when the run stops, and the journal's new records every CHECKPOINT_SECONDS as a
+    segment (see :class:`_Segments`), so that ``resume`` also finishes a run that was SIGKILLed."""
     if overwrite and resume:
-        raise OutputError(f"{manifest.parent}: overwrite and resume exclude each other: overwrite redoes every "
-                          "frame, resume keeps the frames already done")
+        raise OutputError(f"{out.url if out else manifest.parent}: overwrite and resume exclude each other: "
+                          "overwrite redoes every frame, resume keeps the frames already done")
     folder, journal_path = manifest.parent, journal_for(manifest)
     frame_files = files or (lambda frame: [])
     aggregates = dict(aggregates or {})
-    _refuse_shared_names(folder, cap.frames, frame_files, [*aggregates, manifest.name])
-    if files is None and not folder.is_dir():
+    _refuse_shared_names(out.url if out else folder, cap.frames, frame_files, [*aggregates, manifest.name])
+    if files is None and out is None and not folder.is_dir():
         # A report's folder is the user's to make, as for the report itself.
         raise OutputError(f"{folder}: folder not found, for the report's manifest {manifest.name}")
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as err:
         raise OutputError(f"{folder}: cannot create the output folder: {err.strerror or err}") from err
+    if out is not None and not overwrite:
+        _pull_state(out, manifest, journal_path)
     state = None if overwrite else load_state(manifest, journal_path)
+    shown = out.url if out is not None else str(folder)
     if not (overwrite or resume):
         clash = [n for f in cap.frames for n in frame_files(f)] + list(aggregates)
-        clash = [n for n in clash if (folder / n).exists()]
+        if out is not None:
+            # One listing of the destination rather than a request per name.
+            existing = set(out.files())
+            clash = [n for n in clash if n in existing]
+        else:
+            clash = [n for n in clash if (folder / n).exists()]
         hint = " or --resume to redo only the frames not done or changed" if state is not None else ""
         if clash:
-            raise OutputExistsError(f"{folder}: {len(clash)} output file(s) exist already (e.g. {clash[0]}); "
+            raise OutputExistsError(f"{shown}: {len(clash)} output file(s) exist already (e.g. {clash[0]}); "
                                     f"pass --overwrite to replace them{hint}")
         if state is not None:
             done = sum(r.get("status") == "done" for r in state.frames.values())
-            raise OutputExistsError(f"{manifest}: an earlier run is recorded here ({done} frame(s) done); pass "
-                                    "--resume to finish it or --overwrite to redo it")
+            raise OutputExistsError(f"{_in(out.url, manifest.name) if out else manifest}: an earlier run is "
+                                    f"recorded here ({done} frame(s) done); pass --resume to finish it or "
+                                    "--overwrite to redo it")
     if state is not None:
         check_settings(manifest, state.settings, run)
     remove_stale(folder, [manifest.name, *aggregates])
-    kept = {} if state is None else _kept_frames(cap, state, folder, frame_files, gt)
+    if out is not None:
+        out.remove_stale()
+    kept = {} if state is None else _kept_frames(cap, state, folder, frame_files, gt, out)
     if state is not None:
-        _drop_vanished(folder, state, set(cap.frame_ids()))
+        _drop_vanished(folder, state, set(cap.frame_ids()), out)
         log.info("resume: %d of %d frame(s) are done and unchanged and are kept; %d to do", len(kept),
                  len(cap.frames), len(cap.frames) - len(kept))
     new = RunState(run, dict(kept))
     order = cap.frame_ids()
-    where = str(cap.path)
+    where = cap.where
+
+    def save_manifest(summary: Mapping[str, Any] | None = None) -> None:
+        write_manifest(manifest, new, order, capture=where, summary=summary)
+        if out is not None:
+            out.publish_bytes(manifest.name, manifest.read_bytes())
+
     if not resume:
         # An earlier run's journal must not outlive the manifest it belongs to.
         with contextlib.suppress(FileNotFoundError):
             journal_path.unlink()
-    write_manifest(manifest, new, order, capture=where)
+    save_manifest()
+    segments = None
+    if out is not None:
+        # The earlier run's segments are in the manifest just published (or belong to a run redone).
+        _drop_segments(out, journal_path.name)
+        segments = _Segments(out, journal_path)
     journal = Journal(journal_path, run)
-    staging = folder / f"{STAGING_PREFIX}{secrets.token_hex(4)}"
+    staging = out.staging if out is not None else folder / f"{STAGING_PREFIX}{secrets.token_hex(4)}"
     failed: list[tuple[str, str]] = []
     by_id = {f.frame_id: f for f in cap.frames}
     try:
-        if files is not None:
+        if files is not None and out is None:
             try:
                 staging.mkdir()
             except OSError as err:
@@ -761,32 +1047,108 @@ def _run_frames(cap: Capture, manifest: Path, run: dict[str, Any], job: tuple[An
                               "seconds": {**score.timing, "hash_inputs": hashing}}
                 else:
                     for name in result["outputs"]:
-                        _commit(staging, folder, name)
+                        if out is not None:
+                            out.publish(name)
+                        else:
+                            _commit(staging, folder, name)
                     record = {"frame": frame_id, "status": "done", **result}
                 journal.append(record)
                 new.frames[frame_id] = record
+                if segments is not None:
+                    segments.flush()
                 if progress:
                     progress(frame_id)
         for name, data in aggregates.items():
+            path = out.staged(name) if out is not None else folder / name
             try:
-                write_bytes_atomic(folder / name, data)
+                write_bytes_atomic(path, data)
             except OSError as err:
-                raise OutputError(f"{folder / name}: cannot write: {err.strerror or err}") from err
-            new.files[name] = output_facts(folder / name)
+                raise OutputError(f"{path}: cannot write: {err.strerror or err}") from err
+            new.files[name] = output_facts(path)
+            if out is not None:
+                out.publish(name)
         new.complete = True
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
+    except BaseException as err:
+        if out is None:
+            shutil.rmtree(staging, ignore_errors=True)
         journal.close()
+        if segments is not None:
+            # Should the manifest not get there, the journal's last records are on the store all the same.
+            with contextlib.suppress(OutputError):
+                segments.flush(force=True)
         # Keep the journal unless its records are safely in the manifest (a full disk may refuse it).
         with contextlib.suppress(OutputError):
-            write_manifest(manifest, new, order, capture=where, summary=_summary(new))
+            save_manifest(_summary(new))
             journal.remove()
+            if out is not None:
+                _drop_segments(out, journal_path.name)
+        base = str(staging.parent)
+        if out is not None and isinstance(err, OutputError) and base in str(err):
+            # A write that failed in the local staging folder: name the file at the URL.
+            raise OutputError(str(err).replace(f"{base}/staging", out.url.rstrip("/")).replace(
+                base, out.url.rstrip("/"))) from err
         raise
-    shutil.rmtree(staging, ignore_errors=True)
+    if out is None:
+        shutil.rmtree(staging, ignore_errors=True)
     journal.close()
-    write_manifest(manifest, new, order, capture=where, summary=_summary(new))
+    save_manifest(_summary(new))
     journal.remove()
+    if out is not None:
+        _drop_segments(out, journal_path.name)
     return new, failed, tuple(kept)
+
+
+# Seconds between uploads of a URL run's new journal records: what a SIGKILLed run loses at most.
+CHECKPOINT_SECONDS = 30.0
+
+
+class _Segments:
+    """A run's journal on a store, which cannot append to an object: every CHECKPOINT_SECONDS the
+    records written since the last upload go up as one object ``<journal>.<seq:06d>``
+    (``.gbuf-journal.jsonl.000001``), itself a journal (the header line, then those records).
+    Uploading the growing journal whole instead would cost time quadratic in the run's length."""
+
+    def __init__(self, out: RemoteOutput, journal: Path) -> None:
+        self.out, self.journal = out, journal
+        self.seq, self.offset, self.last = 1, 0, time.monotonic()
+
+    def flush(self, *, force: bool = False) -> None:
+        if not force and time.monotonic() - self.last < CHECKPOINT_SECONDS:
+            return
+        self.last = time.monotonic()
+        try:
+            data = self.journal.read_bytes()
+        except OSError as err:
+            raise OutputError(f"{self.journal}: cannot read the run's journal: {err.strerror or err}") from err
+        header_end = data.find(b"\n") + 1
+        start, end = max(self.offset, header_end), data.rfind(b"\n") + 1  # whole lines only
+        if header_end and end > start:
+            self.out.publish_bytes(f"{self.journal.name}.{self.seq:06d}", data[:header_end] + data[start:end])
+            self.seq, self.offset = self.seq + 1, end
+
+
+def _segment_names(out: RemoteOutput, journal_name: str) -> list[str]:
+    prefix = f"{journal_name}."
+    return [n for n in out.names(prefix) if n[len(prefix):].isdigit()]
+
+
+def _pull_state(out: RemoteOutput, manifest: Path, journal: Path) -> None:
+    """The store's manifest and journal segments as a local manifest and journal (in ``out.work``),
+    for load_state to read as a folder's."""
+    if (data := out.read_bytes(manifest.name)) is not None:
+        manifest.write_bytes(data)
+    parts = []
+    for i, name in enumerate(_segment_names(out, journal.name)):
+        part = out.read_bytes(name) or b""
+        # Each segment repeats the header line; the joined journal has it once.
+        parts.append(part if i == 0 else part.partition(b"\n")[2])
+    if parts:
+        journal.write_bytes(b"".join(parts))
+
+
+def _drop_segments(out: RemoteOutput, journal_name: str) -> None:
+    for name in _segment_names(out, journal_name):
+        out.remove(name)
 
 
 def _written(folder: Path, cap: Capture, state: RunState, files: Callable[[FrameFiles], list[str]],
@@ -801,7 +1163,8 @@ def _written(folder: Path, cap: Capture, state: RunState, files: Callable[[Frame
 def decode_dir(path: str | Path, out: str | Path, *, profile: Profile,
                camera: Mapping[str, float] | None = None, overwrite: bool = False,
                progress: Progress | None = None, fail_fast: bool = False, jobs: int | None = 1,
-               resume: bool = False, scheduler: str | None = None) -> Written:
+               resume: bool = False, scheduler: str | None = None,
+               storage_options: Mapping[str, Any] | None = None) -> Written:
     """Decode every frame to ``<out>/<frame>.exr`` with canonical channel names.
 
     Scalars are stored under their names (``roughness``), colours as
@@ -814,18 +1177,41 @@ def decode_dir(path: str | Path, out: str | Path, *, profile: Profile,
     ``out/gbuf-manifest.json`` (through a journal, see :mod:`gbuftools.manifest`), so a killed
     run keeps its finished frames and ``resume`` redoes only the rest. With ``scheduler`` (a
     Dask scheduler's address) the cluster's workers do the frames (see :func:`map_frames`).
+
+    ``path`` and ``out`` may be fsspec URLs (see :func:`open_capture`; ``out`` as in
+    :func:`remote_output`, whose written paths are then relative to it); ``storage_options``
+    go to the capture's file system.
     """
-    cap = open_capture(path, profile, camera=camera)
-    out = Path(out)
+    cap = open_capture(path, profile, camera=camera, storage_options=storage_options)
 
     def files(frame: FrameFiles) -> list[str]:
         return [f"{frame.frame_id}.exr"]
 
     run = make_settings("decode", profile=profile, options={"camera": dict(sorted((camera or {}).items()))})
-    state, failed, kept = _run_frames(cap, out / MANIFEST, run, ("decode",), files=files, overwrite=overwrite,
-                                      resume=resume, fail_fast=fail_fast, progress=progress, jobs=jobs,
-                                      scheduler=scheduler)
-    return _written(out, cap, state, files, failed, (), kept)
+    with remote_output(out, scheduler=scheduler) as (folder, remote):
+        state, failed, kept = _run_frames(cap, folder / MANIFEST, run, ("decode",), files=files, overwrite=overwrite,
+                                          resume=resume, fail_fast=fail_fast, progress=progress, jobs=jobs,
+                                          scheduler=scheduler, out=remote)
+    return _written(Path() if remote else folder, cap, state, files, failed, (), kept)
+
+
+@contextlib.contextmanager
+def remote_output(out: str | Path, *, scheduler: str | None = None) -> Iterator[tuple[Path, RemoteOutput | None]]:
+    """The local folder a run writes its outputs and manifest in, and for an fsspec URL ``out``
+    (``file://`` ones are local paths) the RemoteOutput that publishes them: each committed file
+    is uploaded so that a reader sees it whole or not at all. Its staging folder, local, is
+    removed when the block ends."""
+    target = local_or_url(out)
+    if isinstance(target, Path):
+        yield target, None
+        return
+    if scheduler is not None:
+        raise OutputError(f"{target}: an output at a URL is not supported with --scheduler yet (the cluster's "
+                          "workers would stage files on this machine); write to a folder the workers share")
+    from gbuftools.io.remote import RemoteOutput
+
+    with RemoteOutput(target) as remote:
+        yield remote.work, remote
 
 
 def frame_to_exr_channels(frame: Frame) -> dict[str, AnyArray]:
@@ -873,19 +1259,19 @@ def classes_document(rules: RuleSet) -> dict[str, Any]:
 def segment_dir(path: str | Path, out: str | Path, *, profile: Profile, rules: RuleSet,
                 camera: Mapping[str, float] | None = None, overwrite: bool = False,
                 progress: Progress | None = None, fail_fast: bool = False, jobs: int | None = 1,
-                resume: bool = False, scheduler: str | None = None) -> Written:
+                resume: bool = False, scheduler: str | None = None,
+                storage_options: Mapping[str, Any] | None = None) -> Written:
     """Write ``<frame>.png`` (16-bit class ids), ``<frame>_preview.png`` and ``classes.json``.
 
     A frame that cannot be read is skipped and listed in the result's ``failed``
     (``fail_fast``: raise at the first; the frames before it stay written). Frames are
     committed one by one and recorded in ``out/gbuf-manifest.json`` as for :func:`decode_dir`,
-    so ``resume`` finishes a killed run; ``scheduler`` as for :func:`decode_dir`."""
+    so ``resume`` finishes a killed run; ``scheduler`` and URLs as for :func:`decode_dir`."""
     refuse_undecodable(rules, profile, rules.channels)
     wanted = list(rules.channels)
     if "base_color" in profile.channels:
         wanted.append("base_color")
-    cap = open_capture(path, profile, channels=wanted, camera=camera)
-    out = Path(out)
+    cap = open_capture(path, profile, channels=wanted, camera=camera, storage_options=storage_options)
 
     def files(frame: FrameFiles) -> list[str]:
         return [f"{frame.frame_id}.png", f"{frame.frame_id}_preview.png"]
@@ -893,18 +1279,27 @@ def segment_dir(path: str | Path, out: str | Path, *, profile: Profile, rules: R
     run = make_settings("segment", profile=profile, rules=rules,
                         options={"camera": dict(sorted((camera or {}).items()))})
     aggregates = {"classes.json": (json.dumps(classes_document(rules), indent=2) + "\n").encode()}
-    state, failed, kept = _run_frames(cap, out / MANIFEST, run, ("segment", rules), files=files,
-                                      aggregates=aggregates, overwrite=overwrite, resume=resume,
-                                      fail_fast=fail_fast, progress=progress, jobs=jobs, scheduler=scheduler)
-    return _written(out, cap, state, files, failed, aggregates, kept)
+    with remote_output(out, scheduler=scheduler) as (folder, remote):
+        state, failed, kept = _run_frames(cap, folder / MANIFEST, run, ("segment", rules), files=files,
+                                          aggregates=aggregates, overwrite=overwrite, resume=resume,
+                                          fail_fast=fail_fast, progress=progress, jobs=jobs, scheduler=scheduler,
+                                          out=remote)
+    return _written(Path() if remote else folder, cap, state, files, failed, aggregates, kept)
 
 
 def match_profile(path: str | Path) -> Profile:
     """The one built-in or installed profile whose required targets all appear in the capture.
 
     Raises ``NoMatchingProfileError`` when none or several match, listing every
-    candidate and why it was rejected or that it matched.
+    candidate and why it was rejected or that it matched. ``path`` may be an fsspec URL.
     """
+    target = local_or_url(path)
+    remote = None
+    if isinstance(target, str):
+        from gbuftools.io.remote import RemoteCapture
+
+        remote = RemoteCapture(target)
+        listing = remote.listing()
     reasons = []
     matches = []
     for entry in discover():
@@ -916,7 +1311,8 @@ def match_profile(path: str | Path) -> Profile:
         # pass) is found by any of them; its channels then decide below.
         required = [t for t, s in prof.targets.items() if not s.optional] or list(prof.targets)
         try:
-            frames = _frames(prof, path, required)
+            frames = (_frames(prof, target, required) if remote is None else
+                      _frames(prof, Path(), required, listing=listing, where=remote.url))
         except NoMatchingProfileError:
             reasons.append(f"{prof.id}: no file matches any of its targets")
             continue
@@ -928,7 +1324,8 @@ def match_profile(path: str | Path) -> Profile:
         # File names alone can mislead ({frame}.exr matches any EXR): the first
         # frame's files must also hold the channels the profile declares.
         try:
-            read_frame_targets(prof, frames[0], [t for t in prof.targets if t in frames[0].files])
+            with _local_frame(remote, frames[0]) as first:
+                read_frame_targets(prof, first, [t for t in prof.targets if t in first.files])
         except CaptureError as err:
             reasons.append(f"{prof.id}: {err}")
             continue
@@ -946,26 +1343,49 @@ def match_profile(path: str | Path) -> Profile:
     raise NoMatchingProfileError(f"{path}: no profile matches: " + "; ".join(reasons))
 
 
+@contextlib.contextmanager
+def _local_frame(remote: RemoteCapture | None, frame: FrameFiles) -> Iterator[FrameFiles]:
+    """A frame's files as local files: themselves, or for a URL capture copies of its targets."""
+    if remote is None:
+        yield frame
+        return
+    with remote.fetch([p.as_posix() for p in frame.files.values()]) as got:
+        yield got.frame(frame)
+
+
 def inspect_dir(path: str | Path, *, profile: Profile | None = None, check: bool = False) -> dict[str, Any]:
-    """Describe a capture: the profile, frames, targets, channels, value ranges and NaN counts."""
+    """Describe a capture: the profile, frames, targets, channels, value ranges and NaN counts.
+    ``path`` may be an fsspec URL: each frame is then read through local copies of its files."""
     prof = profile or match_profile(path)
     required = [t for t, s in prof.targets.items() if not s.optional] or list(prof.targets)
-    frames = _frames(prof, path, required)
+    target = local_or_url(path)
+    if isinstance(target, str):
+        from gbuftools.io.remote import RemoteCapture
+
+        remote = RemoteCapture(target)
+        listing = remote.listing()
+        frames = _frames(prof, Path(), required, listing=listing, where=target)
+        cap = Capture(Path(), prof, tuple(frames), tuple(prof.decodable), requested=False, remote=remote,
+                      extras={f.frame_id: _extra_names(prof, f, set(listing)) for f in frames})
+    else:
+        frames = _frames(prof, target, required)
+        cap = Capture(target, prof, tuple(frames), tuple(prof.decodable), requested=False)
     out_frames = []
     for frame in frames:
-        targets = {}
-        for tname, fpath in frame.files.items():
-            data, facts = read_raw(fpath)
-            targets[tname] = {
-                "file": str(fpath),
-                "compression": facts.get("compression", ""),
-                "channels": {n: _stats(a) for n, a in data.items()},
-            }
-        entry: dict[str, Any] = {"frame": frame.frame_id, "targets": targets,
-                                 "missing": list(frame.missing)}
-        if check and not frame.missing:
-            decoded = Capture(Path(path), prof, (frame,), tuple(prof.decodable), requested=False).read(frame)
-            entry["checks"] = run_checks(prof, decoded)
+        with cap.local(frame, every_file=True) as (lcap, lframe):
+            targets = {}
+            for tname, fpath in lframe.files.items():
+                data, facts = read_raw(fpath)
+                targets[tname] = {
+                    "file": lcap._shown(fpath),
+                    "compression": facts.get("compression", ""),
+                    "channels": {n: _stats(a) for n, a in data.items()},
+                }
+            entry: dict[str, Any] = {"frame": frame.frame_id, "targets": targets,
+                                     "missing": list(frame.missing)}
+            if check and not frame.missing:
+                decoded = dataclasses.replace(lcap, frames=(lframe,)).read(lframe)
+                entry["checks"] = run_checks(prof, decoded)
         out_frames.append(entry)
     return {"profile": {"id": prof.id, "digest": prof.digest}, "capture": str(path),
             "frames": out_frames}
@@ -1000,6 +1420,7 @@ __all__ = [
     "match_profile",
     "open_capture",
     "preview",
+    "remote_output",
     "report_manifest",
     "score_frame",
     "segment_dir",
@@ -1021,7 +1442,6 @@ def bench_dir(path: str | Path, *, profile: Profile | str, rules: RuleSet | None
     ``rules`` are given) and writing the label map and preview (to a temporary
     folder that is removed afterwards). Only the targets the job needs are read.
     """
-    import tempfile
 
     prof = _profile(profile)
     channels = None if rules is None else [*rules_channels(rules, gt_dir=None)]

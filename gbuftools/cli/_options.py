@@ -58,7 +58,55 @@ camera_option = click.option("--camera", "camera", multiple=True, metavar="KEY=V
 rules_option = click.option("-r", "--rules", "rules_path", required=True,
                             type=click.Path(dir_okay=False, path_type=Path),
                             help="Rules TOML file: classes as unions of boxes.")
-capture_argument = click.argument("capture", type=click.Path(path_type=Path))
+class PathOrUrl(click.ParamType):
+    """A local path (as click.Path gives it) or an fsspec URL (``s3://b/cap``), kept as the string
+    given: click.Path would fold its ``//`` into ``/``."""
+
+    name = "path_or_url"
+
+    def __init__(self, **path_kwargs: Any) -> None:
+        self._path = click.Path(path_type=Path, **path_kwargs)
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Path | str:
+        # Imported here: `gbuf --help` imports no I/O module.
+        from gbuftools.io.remote import is_url
+
+        if isinstance(value, str) and is_url(value):
+            return value
+        return self._path.convert(value, param, ctx)  # type: ignore[no-any-return]
+
+
+class LocalPath(PathOrUrl):
+    """A local path, also given as a ``file://`` URL; any other URL is a usage error (exit 2) rather
+    than a folder named ``s3:`` (what click.Path would make of ``s3://b/x``)."""
+
+    name = "path"
+
+    def __init__(self, what: str, **path_kwargs: Any) -> None:
+        super().__init__(**path_kwargs)
+        self._what = what
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Path | str:
+        got = super().convert(value, param, ctx)
+        if isinstance(got, Path):
+            return got
+        from gbuftools.io.remote import local_path
+
+        try:
+            folder = local_path(got)
+        except Exception:  # an unknown protocol or a missing fsspec: refused below all the same
+            folder = None
+        if folder is None:
+            self.fail(f"{got}: {self._what} must be a local path (or a file:// URL); URLs are supported for "
+                      "the capture of decode, segment, evaluate, export and inspect, and for the --output of "
+                      "decode, segment and evaluate", param, ctx)
+        return self._path.convert(str(folder), param, ctx)  # type: ignore[no-any-return]
+
+
+# Commands whose pipeline reads a capture at a URL (decode, segment, evaluate, export, inspect) take
+# url_capture_argument; the others a local folder, a URL being a usage error until they are wired.
+url_capture_argument = click.argument("capture", type=PathOrUrl())
+capture_argument = click.argument("capture", type=LocalPath("the capture of this command"))
 overwrite_option = click.option("--overwrite", is_flag=True, help="Replace existing output files.")
 json_option = click.option("--json", "as_json", is_flag=True,
                            help="Print one JSON document on stdout instead of a table.")
@@ -75,10 +123,10 @@ def gate_values(values: tuple[str, ...], flag: str) -> list[tuple[Any, float]]:
         raise click.BadParameter(str(err), param_hint=flag) from None
 
 
-junit_option = click.option("--junit", type=click.Path(dir_okay=False, path_type=Path),
+junit_option = click.option("--junit", type=LocalPath("the JUnit file", dir_okay=False),
                             help="Write each gate (and each failed frame) as a JUnit XML test case.")
 
-gt_dir_option = click.option("--gt-dir", type=click.Path(file_okay=False, path_type=Path),
+gt_dir_option = click.option("--gt-dir", type=LocalPath("the ground-truth folder", file_okay=False),
                              help="Folder of label images <frame>.png holding class ids; overrides [ground_truth].")
 
 def exit_for_failed_frames(ctx: click.Context, failed: list[tuple[str, str]], total: int, done: str) -> None:

@@ -33,7 +33,7 @@ def _count(total: Total) -> int | None:
         return None
 
 
-def frames_in(capture: Path, profile: Profile, *, channels: Iterable[str] | None = None) -> Callable[[], int]:
+def frames_in(capture: Path | str, profile: Profile, *, channels: Iterable[str] | None = None) -> Callable[[], int]:
     """A function counting a capture's frames by the pipeline's own discovery, for sizing a bar."""
     return lambda: len(open_capture(capture, profile, channels=channels).frames)
 

@@ -9,9 +9,10 @@ import click
 
 from gbuftools.cli import ExitCode, _render
 from gbuftools.cli._options import (
+    LocalPath,
+    PathOrUrl,
     camera_option,
     camera_values,
-    capture_argument,
     check_resume,
     exit_for_failed_frames,
     exit_on_signal,
@@ -28,26 +29,27 @@ from gbuftools.cli._options import (
     resume_option,
     rules_option,
     scheduler_option,
+    url_capture_argument,
 )
 from gbuftools.cli._progress import frame_bar, frames_in
 from gbuftools.metrics import DEFAULT_BOUNDARY_TOLERANCE
-from gbuftools.pipeline import evaluate_dir, report_manifest, rules_channels, write_report
+from gbuftools.pipeline import evaluate_dir, refuse_existing_url, report_manifest, rules_channels, write_report
 from gbuftools.rules import load_rules
 
 log = logging.getLogger("gbuftools")
 
 
 @click.command("evaluate")
-@capture_argument
+@url_capture_argument
 @profile_option()
 @rules_option
 @camera_option
 @gt_dir_option
 @json_option
-@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path),
-              help="Also write the JSON report to this file, and record each frame's result in "
+@click.option("-o", "--output", type=PathOrUrl(dir_okay=False),
+              help="Also write the JSON report to this file (or fsspec URL), and record each frame's result in "
                    "<stem>.gbuf-manifest.json beside it, so that --resume can finish a killed run.")
-@click.option("--html", "html_path", type=click.Path(dir_okay=False, path_type=Path),
+@click.option("--html", "html_path", type=LocalPath("the HTML report", dir_okay=False),
               help="Also write a self-contained HTML report (tables, charts, worst frames) to this file.")
 @click.option("--worst", type=click.IntRange(min=0), default=6, show_default=True,
               help="How many frames of lowest pixel accuracy the HTML report shows with their errors.")
@@ -65,8 +67,8 @@ log = logging.getLogger("gbuftools")
 @overwrite_option
 @resume_option
 @click.pass_context
-def command(ctx: click.Context, capture: Path, profile: str, options: tuple[str, ...], rules_path: Path,
-            camera: tuple[str, ...], gt_dir: Path | None, as_json: bool, output: Path | None,
+def command(ctx: click.Context, capture: Path | str, profile: str, options: tuple[str, ...], rules_path: Path,
+            camera: tuple[str, ...], gt_dir: Path | None, as_json: bool, output: Path | str | None,
             html_path: Path | None, worst: int, fail_under_: tuple[str, ...], boundary_tolerance: int,
             junit: Path | None, fail_fast: bool, jobs: int | None, scheduler: str | None, overwrite: bool,
             resume: bool) -> None:
@@ -88,7 +90,10 @@ def command(ctx: click.Context, capture: Path, profile: str, options: tuple[str,
     floors = gate_values(fail_under_, "--fail-under")
     prof, rules, cam = resolve_profile(profile, options), load_rules(rules_path), camera_values(camera)
     for path in (p for p in (output, html_path, junit) if p is not None):
-        refuse_existing(path, overwrite=replace)
+        if isinstance(path, Path):
+            refuse_existing(path, overwrite=replace)
+        else:
+            refuse_existing_url(path, overwrite=replace)
     with exit_on_signal(ctx), \
             frame_bar("scored", frames_in(capture, prof, channels=rules_channels(rules, gt_dir=gt_dir))) as progress:
         report = evaluate_dir(capture, profile=prof, rules=rules, gt_dir=gt_dir, camera=cam, progress=progress,

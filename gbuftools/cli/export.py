@@ -8,9 +8,9 @@ from pathlib import Path
 import click
 
 from gbuftools.cli._options import (
+    LocalPath,
     camera_option,
     camera_values,
-    capture_argument,
     jobs_option,
     overwrite_option,
     profile_option,
@@ -18,6 +18,7 @@ from gbuftools.cli._options import (
     resolve_profile,
     rules_option,
     scheduler_option,
+    url_capture_argument,
 )
 from gbuftools.export import FORMAT_NAMES, export_dir
 from gbuftools.export.run import INSTANCE_MODES
@@ -37,13 +38,13 @@ def _formats(ctx: click.Context, param: click.Parameter, value: str) -> tuple[st
 
 
 @click.command("export")
-@capture_argument
+@url_capture_argument
 @profile_option()
 @rules_option
 @camera_option
 @click.option("-f", "--format", "formats", required=True, callback=_formats, metavar="FORMAT[,FORMAT...]",
               help=f"Formats to write: {', '.join(FORMAT_NAMES)}.")
-@click.option("-o", "--output", required=True, type=click.Path(file_okay=False, path_type=Path),
+@click.option("-o", "--output", required=True, type=LocalPath("the export folder", file_okay=False),
               help="Export folder (images/, one folder or file per format, classes.json, export.json).")
 @overwrite_option
 @click.option("--resume", is_flag=True,
@@ -56,7 +57,7 @@ def _formats(ctx: click.Context, param: click.Parameter, value: str) -> tuple[st
               help="yolo-seg polygon simplification tolerance in pixels.")
 @jobs_option
 @scheduler_option
-def command(capture: Path, profile: str, options: tuple[str, ...], rules_path: Path, camera: tuple[str, ...],
+def command(capture: Path | str, profile: str, options: tuple[str, ...], rules_path: Path, camera: tuple[str, ...],
             formats: tuple[str, ...], output: Path, overwrite: bool, resume: bool, instances: str, stuff: str,
             polygon_tolerance: float, jobs: int | None, scheduler: str | None) -> None:
     """Label every frame and write it in training-dataset formats, each read back in the tests."""

@@ -8,9 +8,9 @@ from pathlib import Path
 import click
 
 from gbuftools.cli._options import (
+    PathOrUrl,
     camera_option,
     camera_values,
-    capture_argument,
     check_resume,
     exit_for_failed_frames,
     exit_on_signal,
@@ -23,6 +23,7 @@ from gbuftools.cli._options import (
     resume_option,
     rules_option,
     scheduler_option,
+    url_capture_argument,
 )
 from gbuftools.cli._progress import frame_bar, frames_in
 from gbuftools.pipeline import segment_dir
@@ -32,20 +33,21 @@ log = logging.getLogger("gbuftools")
 
 
 @click.command("segment")
-@capture_argument
+@url_capture_argument
 @profile_option()
 @rules_option
 @camera_option
-@click.option("-o", "--output", required=True, type=click.Path(file_okay=False, path_type=Path),
-              help="Folder for <frame>.png, <frame>_preview.png and classes.json.")
+@click.option("-o", "--output", required=True, type=PathOrUrl(file_okay=False),
+              help="Folder for <frame>.png, <frame>_preview.png and classes.json, or an fsspec URL of one "
+                   "(s3://bucket/out; each file is uploaded whole).")
 @fail_fast_option
 @jobs_option
 @scheduler_option
 @overwrite_option
 @resume_option
 @click.pass_context
-def command(ctx: click.Context, capture: Path, profile: str, options: tuple[str, ...], rules_path: Path,
-            camera: tuple[str, ...], output: Path, fail_fast: bool, jobs: int | None, scheduler: str | None,
+def command(ctx: click.Context, capture: Path | str, profile: str, options: tuple[str, ...], rules_path: Path,
+            camera: tuple[str, ...], output: Path | str, fail_fast: bool, jobs: int | None, scheduler: str | None,
             overwrite: bool, resume: bool) -> None:
     """Label every frame by the rules' boxes. A frame that cannot be read is skipped and
     named, and the command exits 5 after writing the others (--fail-fast: exit 3 at the first;

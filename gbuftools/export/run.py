@@ -21,7 +21,9 @@ from gbuftools.export.yolo import DEFAULT_TOLERANCE
 from gbuftools.io import write_image
 from gbuftools.io.capture import FrameFiles
 from gbuftools.pipeline import (
+    Capture,
     classes_document,
+    local_or_url,
     map_frames,
     open_capture,
     refuse_undecodable,
@@ -184,7 +186,8 @@ def export_dir(path: str | Path, out: str | Path, *, profile: Profile, rules: Ru
     for fmt in fmts:
         fmt.check(ctx)
 
-    capture = Path(path)
+    # An fsspec URL capture stays a str: its frames are read through local copies (open_capture).
+    capture = local_or_url(path)
     out = Path(out)
     refuse_undecodable(rules, profile, rules.channels)
     channels = list(rules.channels)
@@ -209,7 +212,13 @@ def export_dir(path: str | Path, out: str | Path, *, profile: Profile, rules: Ru
         raise OutputExistsError(f"{out}: the existing export was made with other settings ({', '.join(changed)}); "
                                 "--resume keeps frames only of the same export; pass --overwrite to redo it")
 
-    sources = {f.frame_id: _frame_sources(capture, profile, f) for f in cap.frames}
+    if cap.remote is None:
+        sources = {f.frame_id: _frame_sources(cap.path, profile, f) for f in cap.frames}
+    else:
+        # Hashing every frame's inputs here would download the capture once more: the store's
+        # listing gives each file's size and version in one request.
+        listed = cap.remote.listing_facts()
+        sources = {f.frame_id: _remote_sources(cap, f, listed) for f in cap.frames}
     kept, records = _keepable(out, old, fmts, sources) if resume and old is not None else ({}, {})
     redo = [f for f in cap.frames if f.frame_id not in kept]
     written = [f"images/{f.frame_id}.png" for f in redo]
@@ -292,6 +301,14 @@ def _frame_sources(capture: Path, profile: Profile, frame: FrameFiles) -> dict[s
     return {_rel(p, capture): _sha256(p) for p in files}
 
 
+def _remote_sources(cap: Capture, frame: FrameFiles, listed: Mapping[str, Mapping[str, Any]]) -> dict[str, str]:
+    """A URL capture's frame sources as ``size:version`` tokens: its targets and final image (the first
+    of its extra names that is no camera file, as find_image picks it)."""
+    images = [n for n in cap.extras.get(frame.frame_id, ()) if not n.endswith("camera.json")][:1]
+    names = sorted([p.as_posix() for p in frame.files.values()] + images)
+    return {n: f"{listed[n]['size']}:{listed[n]['version']}" for n in names if n in listed}
+
+
 def _keepable(out: Path, old: dict[str, Any], fmts: list[Format],
               sources: Mapping[str, dict[str, str]]) -> tuple[dict[str, dict[str, Any]], dict[str, dict[str, Record]]]:
     """Frames of an existing export that are unchanged, and their aggregate records read back."""
@@ -319,8 +336,10 @@ def _export_task(cap: Any, job: tuple[Any, ...], i: int) -> tuple[str, Any, Capt
     ff = cap.frames[i]
     records: dict[str, dict[str, Record]] = {}
     try:
-        entry = _export_frame(cap, ff, staging, capture, rules, ctx, fmts, id_channel, index[ff.frame_id], records,
-                              sources[ff.frame_id])
+        # A URL capture's frame is exported from local copies of its files (one fetch for all it reads).
+        with cap.local(ff) as (lcap, lff):
+            entry = _export_frame(lcap, lff, staging, lcap.path if cap.remote is not None else capture, rules, ctx,
+                                  fmts, id_channel, index[ff.frame_id], records, sources[ff.frame_id])
     except CaptureError as err:
         return ff.frame_id, None, err
     return ff.frame_id, (entry, {name: r[ff.frame_id] for name, r in records.items()}), None

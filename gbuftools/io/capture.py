@@ -83,7 +83,7 @@ def refuse_outside(path: Path, root: Path, frame_id: str) -> None:
 _UNSAFE_IN_ID = re.compile(r"[/\\\x00-\x1f\x7f]")
 
 
-def check_frame_id(frame_id: str, path: Path) -> None:
+def check_frame_id(frame_id: str, path: Path | str) -> None:
     """Refuse a frame id that is not one plain file-name part.
 
     Outputs are named after the frame (``<out>/<frame>.exr``, ``images/<frame>.png``)
@@ -103,20 +103,30 @@ def check_frame_id(frame_id: str, path: Path) -> None:
 
 
 def find_frames(capture: Path, targets: dict[str, tuple[str, ...]], extensions: tuple[str, ...],
-                *, needed: Iterable[str], profile_id: str = "") -> list[FrameFiles]:
+                *, needed: Iterable[str], profile_id: str = "", listing: Iterable[str] | None = None,
+                where: str | None = None) -> list[FrameFiles]:
     """Find every frame of a capture.
 
     ``targets`` maps target name → file templates (``"{frame}_GBufferA"``,
     ``"{frame}/GBufferA"``); ``needed`` are the targets this run must read. A
     frame exists when any needed target's file is present; the needed targets
     it lacks are listed in ``missing``. Frames come in natural order.
+
+    With ``listing`` (relative posix names, as ``io.remote.list_capture`` lists a URL) the
+    folder is not read: paths are ``capture / name`` (``Path()`` gives paths relative to the
+    capture), no symlink is followed (an object store has none), and messages name ``where``
+    (the capture's URL) instead of ``capture``.
     """
     capture = Path(capture)
-    if not capture.is_dir():
-        raise CaptureError(f"{capture}: capture folder not found" if not capture.exists()
-                           else f"{capture}: not a folder")
+    shown = where or str(capture)
+    if listing is None:
+        if not capture.is_dir():
+            raise CaptureError(f"{capture}: capture folder not found" if not capture.exists()
+                               else f"{capture}: not a folder")
+        listing = _listing(capture)
+    else:
+        listing = list(listing)
     needed = list(needed)
-    listing = _listing(capture)
     regexes = {t: [_template_regex(tpl, extensions) for tpl in targets[t]] for t in targets}
     hits: dict[str, dict[str, Path]] = {}
     for rel in sorted(listing):
@@ -128,14 +138,16 @@ def find_frames(capture: Path, targets: dict[str, tuple[str, ...]], extensions: 
                     # never also counts as a flat name.
                     hits.setdefault(m["frame"], {}).setdefault(target, capture / rel)
                     break
-    root = capture.resolve()
+    root = capture.resolve() if where is None else None
     frames = []
     for frame_id, files in hits.items():
         if not any(t in files for t in needed):
             continue
-        check_frame_id(frame_id, next(iter(files.values())))
-        for path in files.values():
-            refuse_outside(path, root, frame_id)
+        first_file = next(iter(files.values()))
+        check_frame_id(frame_id, first_file if where is None else f"{where.rstrip('/')}/{first_file.as_posix()}")
+        if root is not None:
+            for path in files.values():
+                refuse_outside(path, root, frame_id)
         first = files[next(t for t in needed if t in files)]
         folder = first.parent
         frames.append(FrameFiles(frame_id, files, tuple(t for t in needed if t not in files), folder))
@@ -143,7 +155,7 @@ def find_frames(capture: Path, targets: dict[str, tuple[str, ...]], extensions: 
         tried = "; ".join(f"{t}: {', '.join(targets[t])}" for t in needed)
         sample = ", ".join(sorted(listing)[:8]) or "no files"
         raise NoMatchingProfileError(
-            f"{capture}: no frames found for profile {profile_id or '?'}: tried {tried} "
+            f"{shown}: no frames found for profile {profile_id or '?'}: tried {tried} "
             f"(extensions {', '.join(extensions)}); the folder holds {sample}"
             + (" …" if len(listing) > 8 else ""))
     frames.sort(key=lambda f: natural_key(f.frame_id))

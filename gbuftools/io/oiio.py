@@ -82,7 +82,7 @@ def write_image(path: Path, pixels: AnyArray) -> None:
         out = oiio.ImageOutput.create(str(tmp))
         if out is None or not out.open(str(tmp), spec):
             # A failed open is queued on the ImageOutput, a writer that cannot be made globally.
-            reason = (out.geterror() if out is not None else "") or oiio.geterror()
+            reason = ((out.geterror() if out is not None else "") or oiio.geterror()).replace(str(tmp), str(path))
             raise OutputError(f"{path}: cannot write image: {_one_line(reason) or 'no writer for this file type'}")
         ok = out.write_image(np.ascontiguousarray(arr))
         closed = out.close()
@@ -92,4 +92,4 @@ def write_image(path: Path, pixels: AnyArray) -> None:
         # only a write error there, or a full disk, fails the write.
         error = out.geterror().strip()
         if not (ok and closed) or _lost_bytes(tmp, error):
-            raise OutputError(f"{path}: cannot write image: {_write_failure(tmp, error)}")
+            raise OutputError(f"{path}: cannot write image: {_write_failure(tmp, error.replace(str(tmp), str(path)))}")

@@ -305,7 +305,7 @@ def test_failing_image_writers_leave_the_old_file_untouched(tmp_path: Path) -> N
         write_exr(old, {"R": np.ones((2, 2), np.float32), "G": np.ones((3, 3), np.float32)})
     assert old.read_bytes() == before
 
-    with pytest.raises(OutputError, match="cannot write image: .*(No such file|Could not open)"):
+    with pytest.raises(OutputError, match=r"cannot write image: .*(No such file|Could not open)"):
         write_image(tmp_path / "missing" / "a.png", np.zeros((2, 2), np.uint8))
 
     keep = tmp_path / "frame.xyz"

@@ -24,7 +24,7 @@ import pytest
 from fsspec.implementations.local import LocalFileSystem
 from fsspec.implementations.memory import MemoryFileSystem
 
-from gbuftools.errors import CaptureError, OutputError
+from gbuftools.errors import CaptureError, NoMatchingProfileError, OutputError
 from gbuftools.io import read_image_file, write_exr
 from gbuftools.io.capture import _listing
 from gbuftools.io.remote import (
@@ -490,3 +490,30 @@ def test_importing_gbuftools_does_not_import_fsspec() -> None:
     code = "import sys, gbuftools, gbuftools.io.remote; assert 'fsspec' not in sys.modules, 'fsspec imported'"
     proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=False)
     assert proc.returncode == 0, proc.stderr
+
+
+def test_the_cli_path_type_keeps_urls_whole_and_paths_as_click_gives_them(tmp_path: Path) -> None:
+    import click
+
+    from gbuftools.cli._options import LocalPath, PathOrUrl
+
+    assert PathOrUrl().convert("s3://bucket/cap", None, None) == "s3://bucket/cap"
+    assert PathOrUrl().convert(str(tmp_path), None, None) == tmp_path
+    assert LocalPath("the folder").convert(tmp_path.as_uri(), None, None) == tmp_path
+    with pytest.raises(click.BadParameter, match=r"s3://bucket/x: the folder must be a local path"):
+        LocalPath("the folder").convert("s3://bucket/x", None, None)
+
+
+def test_frames_of_a_listing_are_relative_and_bad_ids_name_the_url(unreal: Profile) -> None:
+    from gbuftools.io.capture import find_frames
+
+    targets = {t: s.files for t, s in unreal.targets.items()}
+    frames = find_frames(Path(), targets, unreal.extensions, needed=["GBufferA"], listing=["f2_GBufferA.exr",
+                         "f10_GBufferA.exr", "notes.txt"], where="s3://b/cap")
+    assert [(f.frame_id, f.files["GBufferA"], f.folder) for f in frames] == [
+        ("f2", Path("f2_GBufferA.exr"), Path()), ("f10", Path("f10_GBufferA.exr"), Path())]
+    with pytest.raises(CaptureError, match=r"^s3://b/cap/\.x/GBufferA\.exr: frame '\.x'"):
+        find_frames(Path(), targets, unreal.extensions, needed=["GBufferA"], listing=[".x/GBufferA.exr"],
+                    where="s3://b/cap")
+    with pytest.raises(NoMatchingProfileError, match=r"^s3://b/cap: no frames found"):
+        find_frames(Path(), targets, unreal.extensions, needed=["GBufferA"], listing=["notes.txt"], where="s3://b/cap")
