@@ -399,7 +399,8 @@ def evaluate_dir(path: str | Path, *, profile: Profile | str, rules: RuleSet, gt
     :func:`open_capture`), and so may ``manifest`` (see :func:`remote_output`).
     """
     profile = _profile(profile)
-    gt = Path(gt_dir) if gt_dir is not None else None
+    # Absolute, as the workers of --scheduler get it: the manifest keys its label files the same way then.
+    gt = Path(gt_dir).absolute() if gt_dir is not None else None
     if gt is None and rules.ground_truth is None:
         raise CaptureError(f"{rules.path}: no ground truth: add a [ground_truth] table or pass --gt-dir")
     if gt is not None and not gt.is_dir():
@@ -527,6 +528,9 @@ def _die_with(parent: int) -> None:
 
 
 def _worker_init(capture: Capture, job: tuple[Any, ...], threads: int, task: FrameTask, parent: int) -> None:
+    # Ctrl-C at a terminal reaches the whole process group: the parent alone ends the run (and
+    # shuts the pool down); a worker would only print a traceback from its queue.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     _die_with(parent)
     # Set before the kernels load in this process: numba reads its thread count once, and
     # jobs x threads must not exceed the cores.
@@ -630,21 +634,46 @@ def _frame_task(cap: Capture, job: tuple[Any, ...], index: int) -> tuple[str, An
         return frame.frame_id, None, err
 
 
+def _stamps(cap: Capture, frame: FrameFiles, gt: Path | None) -> dict[Path, tuple[int, int, int]]:
+    """(inode, size, mtime_ns) of each input file of a frame that exists."""
+    out = {}
+    for path in _frame_inputs(cap, frame, gt):
+        with contextlib.suppress(OSError):
+            st = path.stat()
+            out[path] = (st.st_ino, st.st_size, st.st_mtime_ns)
+    return out
+
+
+def _unless_changed(cap: Capture, frame: FrameFiles, gt: Path | None, before: dict[Path, tuple[int, int, int]],
+                    facts: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """``facts`` of a local capture's frame inputs, or facts no file matches when an input was
+    replaced or changed between ``before`` (taken ahead of the read) and the hashing (an rsync
+    or a renderer writing the capture): the outputs came from the old bytes, so a resume must
+    redo the frame, not keep it for ever. (A URL capture's frame is read from private copies.)"""
+    if cap.remote is not None or _stamps(cap, frame, gt) == before:
+        return facts
+    log.warning("frame %s: an input file changed while the frame was processed; it is recorded so that "
+                "--resume redoes it", frame.frame_id)
+    return {key: {**fact, "mtime_ns": -1, HASH: "changed while read"} for key, fact in facts.items()}
+
+
 def _frame_work(cap: Capture, lcap: Capture, frame: FrameFiles, kind: str, args: list[Any],
                 fetched: float) -> tuple[str, Any, CaptureError | None]:
     """_frame_task's work on one frame's local files (``lcap``, ``frame``); ``cap`` is the run's
     capture, a URL one when the files are copies fetched in ``fetched`` seconds."""
     if kind == "score":
         rules, gt, tolerance, *record = args
+        before = _stamps(cap, frame, gt) if record and record[0] and cap.remote is None else {}
         result = score_frame(lcap, frame, rules, gt_dir=gt, boundary_tolerance=tolerance)[2]
         if cap.remote is not None:
             result.timing["read"] = result.timing.get("read", 0.0) + fetched
         if not (record and record[0]):
             return frame.frame_id, result, None
         t0 = time.perf_counter()
-        facts = _input_facts(cap, lcap, frame, gt)
+        facts = _unless_changed(cap, frame, gt, before, _input_facts(cap, lcap, frame, gt))
         return frame.frame_id, (result, facts, time.perf_counter() - t0), None
     staging = args[0]
+    before = _stamps(cap, frame, None) if cap.remote is None else {}
     seconds: dict[str, float] = {}
     decoded = lcap.read(frame, seconds)
     if cap.remote is not None:
@@ -664,7 +693,7 @@ def _frame_work(cap: Capture, lcap: Capture, frame: FrameFiles, kind: str, args:
     t0 = time.perf_counter()
     outputs = {name: _stage(staging, name, frame.frame_id, write) for name, write in writes.items()}
     t1 = time.perf_counter()
-    inputs = _input_facts(cap, lcap, frame)
+    inputs = _unless_changed(cap, frame, None, before, _input_facts(cap, lcap, frame))
     seconds["write"] = t1 - t0
     seconds["hash_inputs"] = time.perf_counter() - t1
     return frame.frame_id, {"inputs": inputs, "outputs": outputs, "seconds": seconds}, None
@@ -1052,8 +1081,10 @@ def _run_frames(cap: Capture, manifest: Path, run: dict[str, Any], job: tuple[An
                         else:
                             _commit(staging, folder, name)
                     record = {"frame": frame_id, "status": "done", **result}
-                journal.append(record)
+                # In memory first: the frame's files are in place, so a manifest compacted after
+                # an interrupt here must hold the record even if the journal line never landed.
                 new.frames[frame_id] = record
+                journal.append(record)
                 if segments is not None:
                     segments.flush()
                 if progress:

@@ -127,7 +127,7 @@ class _JournalDiskFull:
         return os.write(fd, data)
 
 
-def test_a_full_disk_at_the_journal_names_it_and_resume_redoes_the_unrecorded_frame(
+def test_a_full_disk_at_the_journal_names_it_and_the_manifest_still_records_the_committed_frame(
         capture: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     import gbuftools.manifest
 
@@ -137,10 +137,12 @@ def test_a_full_disk_at_the_journal_names_it_and_resume_redoes_the_unrecorded_fr
     assert code == 3, err
     assert f"{out / '.gbuf-journal.jsonl'}: cannot record frame f002 in the run's journal: No space left" in err
     _no_partial_files(out)
-    assert_valid(out)  # f002's files are in place but unrecorded: complete, and redone below
+    # f002's files were in place before its journal line failed: the manifest compacted at the
+    # stop (room for it was left) records it, so the resume keeps it.
+    assert_valid(out)
     monkeypatch.undo()
     code, err = invoke(["-v", *segment_args(capture, out, "--resume")])
-    assert code == 0 and f"2 of {FRAMES} frame(s) are done and unchanged and are kept; 4 to do" in err, err
+    assert code == 0 and f"3 of {FRAMES} frame(s) are done and unchanged and are kept; 3 to do" in err, err
     reference = tmp_path / "ref"
     assert invoke(segment_args(capture, reference))[0] == 0
     assert snapshot(out) == snapshot(reference)

@@ -166,3 +166,22 @@ def test_evaluate_resume_needs_output_and_keeps_scored_frames(capture: Path, tmp
     assert json.loads(report.read_text())["frames"] == first["frames"]
     code, err = invoke(evaluate_args(capture, report))
     assert code == 3 and "exists already" in err, err
+
+
+def test_an_input_replaced_while_its_frame_ran_is_recorded_so_that_resume_redoes_it(capture: Path) -> None:
+    from gbuftools.manifest import inputs_unchanged
+    from gbuftools.pipeline import _frame_inputs, _input_facts, _stamps, _unless_changed, open_capture
+
+    cap = open_capture(capture, "unreal-gbuffer")
+    frame = cap.frames[1]
+    before = _stamps(cap, frame, None)
+    assert _unless_changed(cap, frame, None, before, _input_facts(cap, cap, frame)) == _input_facts(cap, cap, frame)
+    # An rsync replaces a target by rename after the frame was read: the facts taken now are
+    # the new file's, the outputs the old one's.
+    target = frame.files["GBufferB"]
+    replacement = target.with_name("incoming.png")
+    shutil.copy2(capture / "f000" / "GBufferB.png", replacement)
+    replacement.replace(target)
+    facts = _unless_changed(cap, frame, None, before, _input_facts(cap, cap, frame))
+    assert all(f["mtime_ns"] == -1 for f in facts.values())
+    assert inputs_unchanged(facts, cap.path, _frame_inputs(cap, frame)) is None
