@@ -308,8 +308,9 @@ def refuse_undecodable(rules: RuleSet, profile: Profile, channels: Iterable[str]
     decodes only under an option is left to ``channels_to_decode``, which names the option.)"""
     for name in channels:
         if name not in profile.all_channels and name not in profile.all_derived:
+            why = f" ({profile.not_recovered[name]})" if name in profile.not_recovered else ""
             raise RulesError(f"{rules.path}: {rules.key_of(name)}: profile {profile.id} does not decode "
-                             f"channel {name!r}; it decodes: {', '.join(profile.decodable)}")
+                             f"channel {name!r}{why}; it decodes: {', '.join(profile.decodable)}")
 
 
 def frame_truth(frame: Frame, rules: RuleSet, gt_dir: Path | None) -> IndexArray:

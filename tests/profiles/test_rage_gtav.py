@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 import gbuftools as gb
-from gbuftools.errors import ProfileError
+from gbuftools.errors import RulesError
 from gbuftools.pipeline import evaluate_dir, open_capture
 from gbuftools.profiles import load_profile
 from gbuftools.sample_dumps import DUMPS, truth_channels
@@ -118,8 +118,11 @@ def test_player_stencil_0x89_is_ground_truth(tmp_path: Path) -> None:
 
 def test_cross_engine_rules_need_metallic_which_gtav_does_not_store() -> None:
     rules = gb.load_rules(EXAMPLE_RULES / "cross_engine.toml")
-    with pytest.raises(ProfileError, match="metallic"):
-        evaluate_dir(SAMPLE_DUMPS / "rage-gtav", profile=load_profile("rage-gtav"), rules=rules)
+    # The rules' mistake for this engine: named by the rules file and key, with the profile's reason.
+    profile = load_profile("rage-gtav")
+    with pytest.raises(RulesError, match=r"cross_engine\.toml: classes\[0\]\.boxes\[0\]\.metallic: .*'metallic' \("):
+        evaluate_dir(SAMPLE_DUMPS / "rage-gtav", profile=profile, rules=rules)
+    assert "metallic" in profile.not_recovered
 
 
 def test_roughness_only_rules_score_as_unreal(tmp_path: Path) -> None:
