@@ -11,6 +11,7 @@ from gbuftools.cli._options import (
     LocalPath,
     camera_option,
     camera_values,
+    exit_for_failed_frames,
     jobs_option,
     overwrite_option,
     profile_option,
@@ -55,11 +56,16 @@ def _formats(ctx: click.Context, param: click.Parameter, value: str) -> tuple[st
               help="Classes exported as regions, without instances (default: every class is a thing).")
 @click.option("--polygon-tolerance", type=click.FloatRange(min=0), default=DEFAULT_TOLERANCE, show_default=True,
               help="yolo-seg polygon simplification tolerance in pixels.")
+@click.option("--fail-fast", is_flag=True,
+              help="Stop at the first frame that fails (exit 3), leaving the export folder as it was, instead "
+                   "of exporting the other frames and exiting 5 (--resume then tries the failed ones again).")
 @jobs_option
 @scheduler_option
-def command(capture: Path | str, profile: str, options: tuple[str, ...], rules_path: Path, camera: tuple[str, ...],
-            formats: tuple[str, ...], output: Path, overwrite: bool, resume: bool, instances: str, stuff: str,
-            polygon_tolerance: float, jobs: int | None, scheduler: str | None) -> None:
+@click.pass_context
+def command(ctx: click.Context, capture: Path | str, profile: str, options: tuple[str, ...], rules_path: Path,
+            camera: tuple[str, ...], formats: tuple[str, ...], output: Path, overwrite: bool, resume: bool,
+            instances: str, stuff: str, polygon_tolerance: float, fail_fast: bool, jobs: int | None,
+            scheduler: str | None) -> None:
     """Label every frame and write it in training-dataset formats, each read back in the tests."""
     if overwrite and resume:
         raise click.UsageError("--overwrite and --resume exclude each other")
@@ -68,7 +74,9 @@ def command(capture: Path | str, profile: str, options: tuple[str, ...], rules_p
                         formats=formats, camera=camera_values(camera), overwrite=overwrite, resume=resume,
                         instances=instances, stuff=[s.strip() for s in stuff.split(",") if s.strip()],
                         tolerance=polygon_tolerance, progress=lambda f: log.info("exported frame %s", f), jobs=jobs,
-                        scheduler=scheduler)
+                        scheduler=scheduler, fail_fast=fail_fast)
     log.info("exported %d frame(s) (%d kept), %d instance(s) from %s; %d file(s) in %s",
              len(result.redone) + len(result.kept), len(result.kept), result.instances, result.instance_source,
              len(result.files), output)
+    exit_for_failed_frames(ctx, list(result.failed), len(result.redone) + len(result.kept) + len(result.failed),
+                           "exported")

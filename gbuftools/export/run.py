@@ -51,6 +51,9 @@ class ExportResult:
     kept: tuple[str, ...]
     instances: int
     instance_source: str
+    # (frame id, error) of frames that could not be read: left out of this export and its
+    # files that cover every frame, and redone by a --resume.
+    failed: tuple[tuple[str, str], ...] = ()
 
 
 def parse_formats(formats: str | Iterable[str]) -> tuple[str, ...]:
@@ -139,7 +142,8 @@ def export_dir(path: str | Path, out: str | Path, *, profile: Profile, rules: Ru
                formats: str | Iterable[str], camera: Mapping[str, float] | None = None,
                overwrite: bool = False, resume: bool = False, instances: str = "auto",
                stuff: Iterable[str] = (), tolerance: float = DEFAULT_TOLERANCE,
-               progress: Progress | None = None, jobs: int | None = 1, scheduler: str | None = None) -> ExportResult:
+               progress: Progress | None = None, jobs: int | None = 1, scheduler: str | None = None,
+               fail_fast: bool = False) -> ExportResult:
     """Label every frame of a capture and write it in training-dataset formats.
 
     Parameters
@@ -171,9 +175,14 @@ def export_dir(path: str | Path, out: str | Path, *, profile: Profile, rules: Ru
         write the frames instead of ``jobs`` local processes, into the staging folder inside
         ``out``, which must be on a file system the workers share; the files are the same.
 
-    Every file is written to a staging folder inside ``out`` and moved into place
-    only when every frame succeeded, so a failed export leaves ``out`` as it was.
-    The same inputs give byte-identical files.
+    fail_fast
+        Stop at the first frame that cannot be read (its CaptureError), leaving ``out`` as it
+        was. Without it such a frame is logged, listed in the result's ``failed`` and in
+        ``export.json``, and left out of the export (a ``resume`` tries it again).
+
+    Every file is written to a staging folder inside ``out`` and moved into place only when
+    the run ends, so an export that fails (a bad rules file, a full disk, ``fail_fast``)
+    leaves ``out`` as it was. The same inputs give byte-identical files.
     """
     names = parse_formats(formats)
     if overwrite and resume:
@@ -226,28 +235,38 @@ def export_dir(path: str | Path, out: str | Path, *, profile: Profile, rules: Ru
     aggregates = [CLASSES, *(a for fmt in fmts for a in fmt.aggregates)]
     index = {f.frame_id: i for i, f in enumerate(cap.frames, start=1)}
     entries: dict[str, dict[str, Any]] = dict(kept)
+    failed: list[tuple[str, str]] = []
+    skipped: set[str] = set()
 
     try:
-        with staged_output(out, [*written, *aggregates, MANIFEST], overwrite=overwrite or resume) as staging:
+        with staged_output(out, [*written, *aggregates, MANIFEST], overwrite=overwrite or resume,
+                           skipped=skipped) as staging:
             try:
                 todo = dataclasses.replace(cap, frames=tuple(redo))
                 job = (staging, capture, rules, ctx, fmts, id_channel, index, sources)
                 for frame_id, done, error in map_frames(todo, job, resolve_jobs(jobs, todo), _export_task,
                                                         scheduler=scheduler):
                     if error is not None:
-                        raise error
+                        if fail_fast:
+                            raise error
+                        log.warning("frame %s failed: %s", frame_id, error)
+                        failed.append((frame_id, str(error)))
+                        skipped.update([f"images/{frame_id}.png",
+                                        *(n for fmt in fmts for n in fmt.frame_files(frame_id))])
+                        continue
                     entries[frame_id], frame_records = done
                     for fmt_name, record in frame_records.items():
                         records.setdefault(fmt_name, {})[frame_id] = record
                     if progress:
                         progress(frame_id)
+                exported = [f for f in cap.frames if f.frame_id in entries]
                 for fmt in fmts:
                     if fmt.aggregates:
                         fmt.write_aggregates(staging, [(None, f.frame_id, index[f.frame_id],
                                                         records.get(fmt.name, {}).get(f.frame_id))
-                                                       for f in cap.frames], ctx)
+                                                       for f in exported], ctx)
                 write_json(staging / CLASSES, classes_document(rules))
-                frames = [entries[f.frame_id] for f in cap.frames]
+                frames = [entries[f.frame_id] for f in exported]
                 manifest = {
                     "format": "gbuftools-export", "format_version": 1,
                     "writer": {"name": "gbuftools", "version": __version__},
@@ -256,12 +275,14 @@ def export_dir(path: str | Path, out: str | Path, *, profile: Profile, rules: Ru
                     "image": _image_doc(frames),
                     "totals": {"frames": len(frames), "instances": sum(f["instances"] for f in frames)},
                     "frames": frames,
+                    "failed_frames": [{"frame": frame_id, "error": error} for frame_id, error in failed],
                     "aggregates": {a: _sha256(staging / a) for a in aggregates},
                 }
                 write_json(staging / MANIFEST, manifest)
                 # Folders appear in ``out`` only now that every file is ready.
                 for name in [*written, *aggregates]:
-                    (out / name).parent.mkdir(parents=True, exist_ok=True)
+                    if name not in skipped:
+                        (out / name).parent.mkdir(parents=True, exist_ok=True)
             except GbufError as err:
                 # staged_output turns any OSError raised inside it into "cannot write outputs";
                 # a capture error (an OSError) keeps its own message by leaving as _Failed.
@@ -274,8 +295,8 @@ def export_dir(path: str | Path, out: str | Path, *, profile: Profile, rules: Ru
         raise
     _remove_stale(out, old, manifest)
     files = sorted({out / rel for f in frames for rel in f["files"]} | {out / a for a in aggregates} | {out / MANIFEST})
-    return ExportResult(out, files, tuple(f.frame_id for f in redo), tuple(f for f in kept),
-                        manifest["totals"]["instances"], manifest["instances"]["source"])
+    return ExportResult(out, files, tuple(f.frame_id for f in redo if f.frame_id in entries), tuple(f for f in kept),
+                        manifest["totals"]["instances"], manifest["instances"]["source"], tuple(failed))
 
 
 class _Failed(Exception):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import shutil
 from pathlib import Path
 
@@ -176,7 +177,7 @@ def test_resume_drops_frames_gone_from_the_capture(tmp_path: Path) -> None:
     assert (fresh / "coco" / "instances.json").read_bytes() == (out / "coco" / "instances.json").read_bytes()
 
 
-def test_a_failure_mid_run_leaves_the_output_as_it_was(tmp_path: Path) -> None:
+def test_a_fail_fast_failure_mid_run_leaves_the_output_as_it_was(tmp_path: Path) -> None:
     capture = tmp_path / "cap"
     shutil.copytree(CAPTURE, capture)
     out = tmp_path / "out"
@@ -185,12 +186,51 @@ def test_a_failure_mid_run_leaves_the_output_as_it_was(tmp_path: Path) -> None:
     bad = capture / "frame0012" / "GBufferB.png"
     bad.write_bytes(bad.read_bytes()[:200])
     with pytest.raises(CaptureError, match="GBufferB"):
-        run(capture, out, "ids,voc,coco", overwrite=True)
+        run(capture, out, "ids,voc,coco", overwrite=True, fail_fast=True)
     assert snapshot(out) == before
     assert not list(out.glob(".gbuf-staging-*"))
     with pytest.raises(CaptureError):
-        run(capture, tmp_path / "new", "ids")
+        run(capture, tmp_path / "new", "ids", fail_fast=True)
     assert not (tmp_path / "new").exists()
+
+
+def test_a_frame_that_fails_is_left_out_and_resume_adds_it_once_it_reads(tmp_path: Path) -> None:
+    capture = tmp_path / "cap"
+    shutil.copytree(CAPTURE, capture)
+    bad = capture / "frame0012" / "GBufferB.png"
+    good = bad.read_bytes()
+    bad.write_bytes(good[:200])
+    out = tmp_path / "out"
+    result = run(capture, out, "ids,coco,yolo-seg")
+    assert [f for f, _ in result.failed] == ["frame0012"] and "GBufferB" in result.failed[0][1]
+    doc = json.loads((out / "export.json").read_text())
+    assert [f["frame"] for f in doc["failed_frames"]] == ["frame0012"]
+    assert doc["totals"]["frames"] == 2
+    coco = json.loads((out / "coco" / "instances.json").read_text())
+    assert all("frame0012" not in image["file_name"] for image in coco["images"]) and len(coco["images"]) == 2
+    assert not (out / "ids" / "frame0012.png").exists() and (out / "ids" / "frame0024.png").exists()
+    # Repaired, the frame is exported by a resume; the export then equals a fresh one.
+    bad.write_bytes(good)
+    again = run(capture, out, "ids,coco,yolo-seg", resume=True)
+    assert again.redone == ("frame0012",) and again.failed == ()
+    fresh = tmp_path / "fresh"
+    run(capture, fresh, "ids,coco,yolo-seg")
+    assert snapshot(out) == snapshot(fresh)
+
+
+def test_cli_export_exits_5_when_a_frame_failed_and_3_with_fail_fast(tmp_path: Path) -> None:
+    capture = tmp_path / "cap"
+    shutil.copytree(CAPTURE, capture)
+    bad = capture / "frame0012" / "GBufferB.png"
+    bad.write_bytes(bad.read_bytes()[:200])
+    runner = CliRunner()
+    args = ["export", str(capture), "-p", "unreal-gbuffer", "-r", str(RULES), "--format", "ids"]
+    done = runner.invoke(cli, [*args, "-o", str(tmp_path / "a")])
+    assert done.exit_code == 5 and "frame0012" in done.output and "1 of 3 frame(s) failed" in done.output, done.output
+    assert (tmp_path / "a" / "ids" / "frame0000.png").exists()
+    stopped = runner.invoke(cli, [*args, "-o", str(tmp_path / "b"), "--fail-fast"])
+    assert stopped.exit_code == 3 and "GBufferB" in stopped.output, stopped.output
+    assert not (tmp_path / "b").exists()
 
 
 def test_cli_export_and_its_exit_codes(tmp_path: Path) -> None:
