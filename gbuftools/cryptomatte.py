@@ -224,6 +224,15 @@ def parse_manifest(text: str, source: str) -> dict[str, int]:
     return out
 
 
+def sidecar_of(layer: CryptoLayer, image_path: Path) -> Path | None:
+    """The sidecar file a layer's manifest is read from (``manif_file``, relative to the image's
+    folder), or None when the header holds the manifest or there is none."""
+    if layer.manifest is not None or layer.manif_file is None:
+        return None
+    sidecar = Path(layer.manif_file)
+    return sidecar if sidecar.is_absolute() else Path(image_path).parent / sidecar
+
+
 def manifest(layer: CryptoLayer, image_path: Path) -> dict[str, int] | None:
     """The layer's names → stored ids, from the header or the sidecar file; None if it has neither.
 
@@ -231,11 +240,9 @@ def manifest(layer: CryptoLayer, image_path: Path) -> dict[str, int] | None:
     """
     if layer.manifest is not None:
         return parse_manifest(layer.manifest, f"{image_path}: {PREFIX}{layer.key}/manifest")
-    if layer.manif_file is None:
+    sidecar = sidecar_of(layer, image_path)
+    if sidecar is None or layer.manif_file is None:
         return None
-    sidecar = Path(layer.manif_file)
-    if not sidecar.is_absolute():
-        sidecar = Path(image_path).parent / sidecar
     try:
         text = sidecar.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as err:
@@ -284,4 +291,4 @@ def encode_layer(name: str, ids: Iterable[AnyArray], coverage: Iterable[AnyArray
 
 
 __all__ = ["CONVERSION", "HASH", "CryptoLayer", "discover_layers", "encode_layer", "layer_key", "layer_of",
-           "manifest", "murmurhash3_32", "name_id", "parse_manifest", "to_float", "to_float_bits"]
+           "manifest", "murmurhash3_32", "name_id", "parse_manifest", "sidecar_of", "to_float", "to_float_bits"]

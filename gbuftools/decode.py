@@ -316,8 +316,9 @@ def _absence(spec: ChannelSpec, raw: RawTarget, profile: Profile) -> str | None:
     return f"{raw.path} has no channel {tried}" + (f" ({spec.note})" if spec.note else "")
 
 
-def _names(spec: ChannelSpec, raw: RawTarget) -> tuple[dict[str, int] | None, str]:
-    """Names → ids of a Cryptomatte id channel from the file's manifest, or None and why not."""
+def _names(spec: ChannelSpec, raw: RawTarget, side_files: list[str]) -> tuple[dict[str, int] | None, str]:
+    """Names → ids of a Cryptomatte id channel from the file's manifest, or None and why not;
+    a sidecar manifest file it reads is added to ``side_files``."""
     comp = spec.components[0]
     found = raw.resolved[comp]
     stored = raw.stored_types.get(comp, "")
@@ -331,6 +332,9 @@ def _names(spec: ChannelSpec, raw: RawTarget) -> tuple[dict[str, int] | None, st
         return None, (f"{raw.path}: channel {found!r} belongs to no Cryptomatte layer of the header "
                       f"(cryptomatte/<key>/name; layers declared: {declared})")
     layer, _ = hit
+    sidecar = cryptomatte.sidecar_of(layer, raw.path)
+    if sidecar is not None:
+        side_files.append(str(sidecar))
     names = cryptomatte.manifest(layer, raw.path)
     if names is None:
         return None, (f"{raw.path}: Cryptomatte layer {layer.name!r} has no manifest "
@@ -495,6 +499,7 @@ def decode(profile: Profile, targets: Mapping[str, RawTarget], *, camera: Mappin
     # from its input, is not decoded unless read (depth, in most profiles).
     keeps: dict[str, Callable[[BoolArray], tuple[float, float]]] = {}
     deferred: dict[str, Callable[[], AnyArray]] = {}
+    side_files: list[str] = []
     for name in profile.stored_inputs(names):
         spec = profile.channels[name]
         if spec.target not in targets:
@@ -519,7 +524,7 @@ def decode(profile: Profile, targets: Mapping[str, RawTarget], *, camera: Mappin
         else:
             out[name] = _run_chain(spec, raw, camera, where)
         if spec.names == "cryptomatte":
-            found, reason = _names(spec, raw)
+            found, reason = _names(spec, raw, side_files)
             if found is None:
                 unnamed[name] = reason
             else:
@@ -566,6 +571,7 @@ def decode(profile: Profile, targets: Mapping[str, RawTarget], *, camera: Mappin
         options=dict(profile.selected),
         approximate=tuple(n for n in [*out, *coded, *deferred] if profile.recovery(n)[0] == "approximate"),
         names={k: MappingProxyType(v) for k, v in id_names.items()}, unnamed=unnamed, absent=absent,
+        side_files=tuple(dict.fromkeys(side_files)),
     )
     return Frame(frame_id, out, valid, meta, coded, deferred)
 

@@ -40,6 +40,8 @@ class FrameMeta:
     names: Mapping[str, Mapping[str, int]] = field(default_factory=dict)
     unnamed: Mapping[str, str] = field(default_factory=dict)
     absent: Mapping[str, str] = field(default_factory=dict)
+    # Files besides the targets that decoding read (Cryptomatte sidecar manifests): inputs too.
+    side_files: tuple[str, ...] = ()
 
     def to_dict(self) -> dict[str, Any]:
         return {

@@ -81,14 +81,17 @@ def inputs_unchanged(recorded: Mapping[str, Mapping[str, Any]], root: Path,
     """The current facts of a frame's inputs when they are the recorded ones, else None.
 
     A file is unchanged when its size and mtime_ns are the recorded ones, or else when its
-    content hash is (a touched but identical file); a file added or gone is a change.
+    content hash is (a touched but identical file); a file added or gone is a change. Every
+    recorded file is checked, also those known only once the frame was decoded (a Cryptomatte
+    sidecar manifest), which ``paths`` cannot list beforehand.
     """
-    paths = sorted(set(paths))
-    if sorted(_key(p, root) for p in paths) != sorted(recorded):
+    found = {_key(p, root): p for p in set(paths)}
+    if not set(found) <= set(recorded):
         return None
     current = {}
-    for path in paths:
-        old = recorded[_key(path, root)]
+    for key in sorted(recorded):
+        old = recorded[key]
+        path = found.get(key) or (Path(key) if Path(key).is_absolute() else Path(root) / key)
         try:
             st = path.stat()
         except OSError:
@@ -97,7 +100,7 @@ def inputs_unchanged(recorded: Mapping[str, Mapping[str, Any]], root: Path,
             return None
         if st.st_mtime_ns != old.get("mtime_ns") and file_hash(path) != old.get(HASH):
             return None
-        current[_key(path, root)] = {"size": st.st_size, "mtime_ns": st.st_mtime_ns, HASH: old.get(HASH)}
+        current[key] = {"size": st.st_size, "mtime_ns": st.st_mtime_ns, HASH: old.get(HASH)}
     return current
 
 

@@ -546,10 +546,11 @@ def _worker_task(index: int) -> tuple[str, Any, CaptureError | None]:
     return _WORKER["task"](_WORKER["capture"], _WORKER["job"], index)
 
 
-def _frame_inputs(cap: Capture, frame: FrameFiles, gt: Path | None = None) -> list[Path]:
-    """The files a frame's outputs depend on: the targets read, the camera files and its label image."""
+def _frame_inputs(cap: Capture, frame: FrameFiles, gt: Path | None = None, side: Iterable[str] = ()) -> list[Path]:
+    """The files a frame's outputs depend on: the targets read, the camera files, its label image,
+    and ``side``, the other files its decode read (``FrameMeta.side_files``)."""
     _, targets = cap._plan(frame)
-    paths = [frame.files[t] for t in targets if t in frame.files]
+    paths = [frame.files[t] for t in targets if t in frame.files] + [Path(p) for p in side]
     cameras = [cap.path / "camera.json", frame.folder / "camera.json", cap.path / f"{frame.frame_id}_camera.json"]
     paths += [p for p in cameras if p.is_file()]
     if gt is not None:
@@ -558,9 +559,10 @@ def _frame_inputs(cap: Capture, frame: FrameFiles, gt: Path | None = None) -> li
     return sorted(set(paths))
 
 
-def _hash_inputs(cap: Capture, frame: FrameFiles, gt: Path | None = None) -> dict[str, dict[str, Any]]:
+def _hash_inputs(cap: Capture, frame: FrameFiles, gt: Path | None = None,
+                 side: Iterable[str] = ()) -> dict[str, dict[str, Any]]:
     try:
-        return input_facts(cap.path, _frame_inputs(cap, frame, gt))
+        return input_facts(cap.path, _frame_inputs(cap, frame, gt, side))
     except GbufError:
         raise
     except OSError as err:
@@ -568,11 +570,12 @@ def _hash_inputs(cap: Capture, frame: FrameFiles, gt: Path | None = None) -> dic
                            f"it in the manifest: {err.strerror or err}") from err
 
 
-def _input_facts(cap: Capture, lcap: Capture, frame: FrameFiles, gt: Path | None = None) -> dict[str, dict[str, Any]]:
+def _input_facts(cap: Capture, lcap: Capture, frame: FrameFiles, gt: Path | None = None,
+                 side: Iterable[str] = ()) -> dict[str, dict[str, Any]]:
     """The manifest facts of a frame's inputs, read on its local files (``lcap``, ``frame``). For a
     URL capture (``cap.remote``) the copies' mtime is their download time: the store's version
     token (ETag, generation, modification time) is recorded instead, with the size and hash."""
-    facts = _hash_inputs(lcap, frame, gt)
+    facts = _hash_inputs(lcap, frame, gt, side)
     if cap.remote is None:
         return facts
     # The copies are the files under the fetched folder; a label image (--gt-dir) is local.
@@ -665,13 +668,13 @@ def _frame_work(cap: Capture, lcap: Capture, frame: FrameFiles, kind: str, args:
     if kind == "score":
         rules, gt, tolerance, *record = args
         before = _stamps(cap, frame, gt) if record and record[0] and cap.remote is None else {}
-        result = score_frame(lcap, frame, rules, gt_dir=gt, boundary_tolerance=tolerance)[2]
+        decoded, _, result = score_frame(lcap, frame, rules, gt_dir=gt, boundary_tolerance=tolerance)
         if cap.remote is not None:
             result.timing["read"] = result.timing.get("read", 0.0) + fetched
         if not (record and record[0]):
             return frame.frame_id, result, None
         t0 = time.perf_counter()
-        facts = _unless_changed(cap, frame, gt, before, _input_facts(cap, lcap, frame, gt))
+        facts = _unless_changed(cap, frame, gt, before, _input_facts(cap, lcap, frame, gt, decoded.meta.side_files))
         return frame.frame_id, (result, facts, time.perf_counter() - t0), None
     staging = args[0]
     before = _stamps(cap, frame, None) if cap.remote is None else {}
@@ -694,7 +697,7 @@ def _frame_work(cap: Capture, lcap: Capture, frame: FrameFiles, kind: str, args:
     t0 = time.perf_counter()
     outputs = {name: _stage(staging, name, frame.frame_id, write) for name, write in writes.items()}
     t1 = time.perf_counter()
-    inputs = _unless_changed(cap, frame, None, before, _input_facts(cap, lcap, frame))
+    inputs = _unless_changed(cap, frame, None, before, _input_facts(cap, lcap, frame, None, decoded.meta.side_files))
     seconds["write"] = t1 - t0
     seconds["hash_inputs"] = time.perf_counter() - t1
     return frame.frame_id, {"inputs": inputs, "outputs": outputs, "seconds": seconds}, None

@@ -185,3 +185,21 @@ def test_an_input_replaced_while_its_frame_ran_is_recorded_so_that_resume_redoes
     facts = _unless_changed(cap, frame, None, before, _input_facts(cap, cap, frame))
     assert all(f["mtime_ns"] == -1 for f in facts.values())
     assert inputs_unchanged(facts, cap.path, _frame_inputs(cap, frame)) is None
+
+
+def test_a_recorded_input_known_only_after_decoding_is_checked_too(tmp_path: Path) -> None:
+    # A Cryptomatte sidecar manifest is recorded from the decoded frame; the resume check,
+    # which lists a frame's inputs before decoding, must still see it change.
+    from gbuftools.manifest import input_facts, inputs_unchanged
+
+    (tmp_path / "f").mkdir()
+    target, sidecar = tmp_path / "f" / "render.exr", tmp_path / "f" / "manifest.json"
+    target.write_bytes(b"pixels")
+    sidecar.write_text('{"Cube": "0000abcd"}')
+    recorded = input_facts(tmp_path, [target, sidecar])
+    assert inputs_unchanged(recorded, tmp_path, [target]) is not None
+    sidecar.write_text('{"Cube": "0000abce"}')
+    os.utime(sidecar, ns=(0, 0))
+    assert inputs_unchanged(recorded, tmp_path, [target]) is None
+    # A new input the record does not know is a change as well.
+    assert inputs_unchanged(input_facts(tmp_path, [target]), tmp_path, [target, sidecar]) is None

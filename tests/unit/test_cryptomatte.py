@@ -324,3 +324,13 @@ def test_name_truth_serialises_with_its_patterns() -> None:
     r = name_rules({"foliage": ["Plant*"]}, ignore_names=["Ground"])
     assert r.to_dict()["ground_truth"] == {"channel": "object_id", "names": {"foliage": ["Plant*"]},
                                            "ignore_names": ["Ground"]}
+
+
+def test_the_sidecar_a_manifest_is_read_from_is_named_so_runs_record_it(tmp_path: Path) -> None:
+    path, _ = crypto_file(tmp_path, sidecar="sidecars/frame_0001.json")
+    (layer,) = cm.discover_layers(read_image_file(path).attributes, read_image_file(path).channels)
+    assert cm.sidecar_of(layer, path) == tmp_path / "sidecars" / "frame_0001.json"
+    (tmp_path / "h").mkdir()
+    in_header, _ = crypto_file(tmp_path / "h")
+    (header_layer,) = cm.discover_layers(read_image_file(in_header).attributes, read_image_file(in_header).channels)
+    assert cm.sidecar_of(header_layer, in_header) is None
