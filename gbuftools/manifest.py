@@ -7,8 +7,10 @@ import errno
 import json
 import logging
 import os
+import secrets
 import shutil
 import signal
+import socket
 import threading
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
@@ -274,9 +276,34 @@ class Journal:
             self.path.unlink()
 
 
+def staging_name() -> str:
+    """A run's staging folder name: the prefix, this host and process, and a random part, so
+    that another run cleaning the same output folder can tell a live run's staging from one a
+    killed run left."""
+    return f"{STAGING_PREFIX}{socket.gethostname()}-{os.getpid()}-{secrets.token_hex(4)}"
+
+
+def _live_staging(name: str) -> bool:
+    """Whether a staging folder belongs to a run still going on this host (another host's is
+    taken as live: its process cannot be asked about)."""
+    parts = name[len(STAGING_PREFIX):].rsplit("-", 2)
+    if len(parts) != 3 or not parts[1].isdigit():
+        return False  # an older gbuftools' name, with no owner in it
+    host, pid = parts[0], int(parts[1])
+    if host != socket.gethostname():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
 def remove_stale(folder: Path, names: Iterable[str] = ()) -> None:
-    """Delete what a killed run may leave in ``folder``: staging folders, and the temporary
-    files of atomic writes to ``names``."""
+    """Delete what a killed run may leave in ``folder``: staging folders of runs that are no
+    longer running, and the temporary files of atomic writes to ``names``."""
     try:
         entries = list(folder.iterdir())
     except FileNotFoundError:
@@ -284,6 +311,8 @@ def remove_stale(folder: Path, names: Iterable[str] = ()) -> None:
     temp_of = {(f".{Path(n).stem}.", f"{Path(n).suffix}") for n in names}
     for entry in entries:
         if entry.name.startswith(STAGING_PREFIX) and entry.is_dir() and not entry.is_symlink():
+            if _live_staging(entry.name):
+                continue
             log.info("removing %s, left by an interrupted run", entry)
             shutil.rmtree(entry, ignore_errors=True)
         elif any(entry.name.startswith(p) and entry.name.endswith(f".tmp{s}") for p, s in temp_of):
@@ -369,6 +398,7 @@ __all__ = [
     "read_journal",
     "remove_stale",
     "signals_deferred",
+    "staging_name",
     "without_timing",
     "write_manifest",
 ]

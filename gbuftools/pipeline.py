@@ -9,7 +9,6 @@ import itertools
 import json
 import logging
 import os
-import secrets
 import shutil
 import signal
 import sys
@@ -51,7 +50,6 @@ from gbuftools.io import read_label_image, read_raw, write_bytes_atomic, write_e
 from gbuftools.io.capture import FrameFiles, camera_for, find_frames
 from gbuftools.manifest import (
     MANIFEST,
-    STAGING_PREFIX,
     Journal,
     RunState,
     check_settings,
@@ -64,6 +62,7 @@ from gbuftools.manifest import (
     outputs_intact,
     remove_stale,
     signals_deferred,
+    staging_name,
     write_manifest,
 )
 from gbuftools.metrics import DEFAULT_BOUNDARY_TOLERANCE, BoundaryCounts, Confusion, boundary_counts
@@ -809,7 +808,7 @@ def staged_output(out: Path, names: Iterable[str], *, overwrite: bool,
         raise OutputExistsError(f"{out}: {len(clash)} output file(s) exist already (e.g. {clash[0]}); "
                                 "pass --overwrite to replace them")
     _refuse_linked_folders(out, names)
-    staging = out / f".gbuf-staging-{secrets.token_hex(4)}"
+    staging = out / staging_name()
     try:
         staging.mkdir()
         yield staging
@@ -1042,7 +1041,7 @@ def _run_frames(cap: Capture, manifest: Path, run: dict[str, Any], job: tuple[An
         _drop_segments(out, journal_path.name)
         segments = _Segments(out, journal_path)
     journal = Journal(journal_path, run)
-    staging = out.staging if out is not None else folder / f"{STAGING_PREFIX}{secrets.token_hex(4)}"
+    staging = out.staging if out is not None else folder / staging_name()
     failed: list[tuple[str, str]] = []
     by_id = {f.frame_id: f for f in cap.frames}
     try:

@@ -203,3 +203,24 @@ def test_a_recorded_input_known_only_after_decoding_is_checked_too(tmp_path: Pat
     assert inputs_unchanged(recorded, tmp_path, [target]) is None
     # A new input the record does not know is a change as well.
     assert inputs_unchanged(input_facts(tmp_path, [target]), tmp_path, [target, sidecar]) is None
+
+
+def test_a_run_leaves_the_staging_folder_of_a_live_run_alone_and_clears_a_dead_one(tmp_path: Path) -> None:
+    import socket
+    import subprocess
+    import sys
+
+    from gbuftools.manifest import STAGING_PREFIX, remove_stale, staging_name
+
+    out = tmp_path / "out"
+    out.mkdir()
+    live = out / staging_name()  # this process: a run going on in this output folder
+    dead_pid = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True,
+                              text=True, check=True).stdout.strip()
+    dead = out / f"{STAGING_PREFIX}{socket.gethostname()}-{dead_pid}-0000abcd"
+    old_style = out / f"{STAGING_PREFIX}0000abcd"
+    for folder in (live, dead, old_style):
+        folder.mkdir()
+        (folder / "f000.png").write_bytes(b"partial")
+    remove_stale(out)
+    assert live.is_dir() and not dead.exists() and not old_style.exists()
