@@ -81,7 +81,7 @@ def map_tasks(address: str, fn: Callable[..., Any], shared: tuple[Any, ...], nam
         submitted = 0
         while done < total:
             while submitted < total and len(pending) < limit:
-                pending.append(client.submit(_run, plan, setup, fn, payload, submitted,
+                pending.append(client.submit(_run, plan, setup, fn, payload, submitted, __version__,
                                              key=f"gbuf-{names[submitted]}-{run}"))
                 submitted += 1
             head = pending.popleft()
@@ -273,6 +273,11 @@ def _refuse_shared_workqueue(address: str, task_threads: int) -> None:
 
 
 def _run(plan: Mapping[str, int], setup: Callable[[], None] | None, fn: Callable[..., Any],
-         shared: tuple[Any, ...], index: int) -> Any:
+         shared: tuple[Any, ...], index: int, version: str) -> Any:
+    # Checked per task, not only at the start: a worker that joins the cluster later (the run
+    # recounts them) may run another gbuftools, whose results would not be a local run's.
+    if version != __version__:
+        raise SchedulerError(f"a Dask worker runs gbuftools {__version__}, the run {version}; install the same "
+                             "version on every worker")
     _prepare(plan, setup)
     return fn(*shared, index)

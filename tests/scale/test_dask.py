@@ -384,3 +384,11 @@ def test_a_worker_with_several_task_threads_on_numbas_workqueue_layer_is_refused
     done = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     assert "runs 4 task threads" in done.stdout and "--nthreads 1" in done.stdout, done.stdout
+
+
+def test_a_frame_task_on_a_worker_of_another_version_is_refused() -> None:
+    # A worker that joins after the start-up check must not compute frames either.
+    from gbuftools.distributed import _run
+
+    with pytest.raises(SchedulerError, match=r"runs gbuftools \S+, the run 0\.0\.1; install the same version"):
+        _run({}, None, lambda *a: a, (), 0, "0.0.1")
