@@ -355,7 +355,7 @@ def _valid_mask(profile: Profile, channels: Mapping[str, AnyArray], coded: Mappi
     coded tests run first and a finiteness test last (of a ``keeps`` channel, else of a
     float32 array), so that when it runs every other test has been applied and the range
     check of its channel can share its pass."""
-    from gbuftools.kernels import and_keep, keep_finite_stats
+    from gbuftools.kernels import and_keep, interval_keep
 
     marked: set[str] = set()
     ranges: dict[str, tuple[float, float]] = {}
@@ -382,7 +382,8 @@ def _valid_mask(profile: Profile, channels: Mapping[str, AnyArray], coded: Mappi
     for i, (name, finite) in enumerate(arrays):
         arr = channels[name]
         if last is not None and i == len(arrays) - 1:
-            ranges[name] = keep_finite_stats(arr, valid)
+            # Finite is -inf < x < inf; the count outside is not needed here.
+            ranges[name] = interval_keep(arr, valid, keep=(-np.inf, np.inf), ok=(-np.inf, np.inf))[1:]
         elif finite:
             valid &= np.isfinite(arr)
         else:

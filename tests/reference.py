@@ -299,7 +299,7 @@ def masked_stats_reference(x: np.ndarray, valid: np.ndarray) -> tuple[int, float
 
 
 def keep_finite_stats_reference(x: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, float, float]:
-    """Oracle for :func:`gbuftools.kernels.keep_finite_stats`: the new mask, then min and max."""
+    """Oracle for :func:`gbuftools.kernels.interval_keep` keeping finite values: the new mask, then min and max."""
     x = np.asarray(x, np.float32)
     kept = valid & np.isfinite(x)
     sel = x[kept]

@@ -30,7 +30,6 @@ __all__ = [
     "gather_int",
     "int_range",
     "interval_keep",
-    "keep_finite_stats",
     "masked_stats",
     "narrow_luts",
     "octahedral_decode",
@@ -640,19 +639,6 @@ def masked_stats(x: NDArray[np.float32], valid: NDArray[np.bool_], *,
         kernel(flat, np.ascontiguousarray(valid).reshape(-1), parts)
     return int(parts[:, 0].sum()), float(parts[:, 1].min()), float(parts[:, 2].max())
 
-
-def keep_finite_stats(x: NDArray[np.float32], valid: NDArray[np.bool_], *,
-                      n_threads: int | None = None) -> tuple[float, float]:
-    """In place, ``valid &= isfinite(x)``; returns ``(min, max)`` of ``x`` over the pixels
-    still valid (inf, -inf when none), from the same pass."""
-    from gbuftools.kernels._scalar import keep_finite_stats as kernel
-
-    flat = _flat_f32("x", x)
-    _check_mask(valid, x.shape)
-    parts = np.empty((_thread_count(n_threads), 2), np.float64)
-    with _threads_ctx(parts.shape[0]):
-        kernel(flat, valid.reshape(-1), parts)
-    return float(parts[:, 0].min()), float(parts[:, 1].max())
 
 def interval_keep(x: NDArray[np.float32], valid: NDArray[np.bool_], *, keep: tuple[float, float],
                   ok: tuple[float, float], n_threads: int | None = None) -> tuple[int, float, float]:

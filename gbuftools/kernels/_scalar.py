@@ -119,36 +119,6 @@ def masked_stats(x: NDArray[np.float32], valid: NDArray[np.bool_], parts: NDArra
 
 
 @njit(**NJIT)
-def _span_keep_finite_stats(x: NDArray[np.float32], valid: NDArray[np.bool_], out: NDArray[np.float64]) -> None:
-    # As _span_stats, after valid &= isfinite(x): no valid pixel is then NaN.
-    lo = np.int32(0x7FFFFFFF)
-    hi = np.int32(-0x80000000)
-    bits = x.view(np.int32)
-    for i in range(x.shape[0]):
-        b = bits[i]
-        key = b ^ ((b >> 31) & np.int32(0x7FFFFFFF))
-        # Exponent bits all set: inf or NaN.
-        take = valid[i] and (b & np.int32(0x7F800000)) != np.int32(0x7F800000)
-        valid[i] = take
-        lo = min(lo, key if take else np.int32(0x7FFFFFFF))
-        hi = max(hi, key if take else np.int32(-0x80000000))
-    out[0], out[1] = _unkey(lo, hi)
-
-
-@njit(types.void(_F32_RO, types.Array(types.boolean, 1, "C"), types.Array(types.float64, 2, "C")),
-      **PARALLEL_NJIT)
-def keep_finite_stats(x: NDArray[np.float32], valid: NDArray[np.bool_], parts: NDArray[np.float64]) -> None:
-    """valid &= isfinite(x), and per chunk t ``parts[t]`` = (min, max) of ``x`` over the
-    pixels still valid (+inf / -inf when none): a validity test and its channel's range
-    check in one pass."""
-    n = x.shape[0]
-    n_chunks = parts.shape[0]
-    for t in prange(n_chunks):
-        start, stop = span(t, n, n_chunks)
-        _span_keep_finite_stats(x[start:stop], valid[start:stop], parts[t])
-
-
-@njit(**NJIT)
 def _span_interval_keep(x: NDArray[np.float32], keep_lo: np.float32, keep_hi: np.float32, ok_lo: np.float32,
                         ok_hi: np.float32, valid: NDArray[np.bool_], out: NDArray[np.float64]) -> None:
     count = 0

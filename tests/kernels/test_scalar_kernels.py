@@ -66,13 +66,14 @@ def test_masked_stats_match_the_oracle(data: st.DataObject, n: int, threads: int
 
 @settings(max_examples=100, deadline=None)
 @given(data=st.data(), n=st.integers(0, 400), threads=st.integers(1, 3))
-def test_keep_finite_stats_matches_the_oracle(data: st.DataObject, n: int, threads: int) -> None:
+def test_keeping_finite_values_matches_the_oracle(data: st.DataObject, n: int, threads: int) -> None:
     x = data.draw(arrays(np.float32, n, elements=st.one_of(
         st.floats(-1e6, 1e6, width=32), st.sampled_from([np.nan, np.inf, -np.inf, 0.0, -0.0, 1e-45]))))
     valid = data.draw(arrays(np.bool_, n))
     want_valid, lo, hi = keep_finite_stats_reference(x, valid)
     got = valid.copy()
-    assert kernels.keep_finite_stats(x, got, n_threads=threads) == (lo, hi)
+    assert kernels.interval_keep(x, got, keep=(-np.inf, np.inf), ok=(-np.inf, np.inf), n_threads=threads)[1:] \
+        == (lo, hi)
     assert np.array_equal(got, want_valid)
 
 
@@ -93,11 +94,11 @@ def test_interval_keep_matches_the_oracle(data: st.DataObject, n: int, threads: 
     assert np.array_equal(got, want_valid)
 
 
-def test_keep_finite_stats_refuses_a_read_only_mask() -> None:
+def test_interval_keep_refuses_a_read_only_mask() -> None:
     valid = np.ones(4, bool)
     valid.flags.writeable = False
     with pytest.raises(TypeError, match="writeable"):
-        kernels.keep_finite_stats(np.zeros(4, np.float32), valid)
+        kernels.interval_keep(np.zeros(4, np.float32), valid, keep=(0, 1), ok=(0, 1))
 
 
 @pytest.mark.parametrize("dtype", [np.uint8, np.uint16])
