@@ -10,8 +10,6 @@ raise a ``ProfileError``/``RulesError`` whose message names the file; nothing el
 from __future__ import annotations
 
 import json
-import math
-import re
 import tomllib
 from collections.abc import Callable
 from pathlib import Path
@@ -25,47 +23,11 @@ from gbuftools.errors import GbufError, ProfileError, RulesError
 from gbuftools.profiles import load_profile
 from gbuftools.rules import load_rules
 from tests.fuzz.conftest import count_example, fuzz_settings
+from tests.toml_text import dumps
 
 ROOT = Path(__file__).resolve().parents[2]
 PROFILES = sorted((ROOT / "engine_profiles").glob("*.toml"))
 RULES = sorted((ROOT / "examples" / "rules").glob("*.toml"))
-_BARE = re.compile(r"^[A-Za-z0-9_-]+$")
-
-
-def _key(k: str) -> str:
-    return k if _BARE.match(k) else _string(k)
-
-
-def _string(text: str) -> str:
-    # JSON strings are TOML basic strings, except that TOML wants DEL escaped too.
-    return json.dumps(text, ensure_ascii=False).replace("\x7f", "\\u007f")
-
-
-def _value(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, float):
-        if math.isnan(v):
-            return "nan"
-        if math.isinf(v):
-            return "inf" if v > 0 else "-inf"
-        return repr(v)
-    if isinstance(v, str):
-        return _string(v)
-    if isinstance(v, list):
-        return "[" + ", ".join(_value(x) for x in v) + "]"
-    if isinstance(v, dict):
-        return "{ " + ", ".join(f"{_key(k)} = {_value(x)}" for k, x in v.items()) + " }"
-    raise TypeError(type(v))
-
-
-def dumps(doc: dict[str, Any]) -> str:
-    """A TOML document of ``doc``: top-level keys as lines, everything below as inline values."""
-    return "".join(f"{_key(k)} = {_value(v)}\n" for k, v in doc.items())
-
-
 def _paths(value: Any, prefix: tuple[Any, ...] = ()) -> list[tuple[Any, ...]]:
     """Every key path of a parsed document (dict keys and list indices)."""
     out = [prefix] if prefix else []

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import copy
 import importlib.metadata
-import json
-import math
 import re
 import sys
 import tomllib
@@ -18,6 +16,7 @@ import pytest
 from gbuftools.errors import ProfileError
 from gbuftools.profiles import discover, load_profile, parse_profile, registry
 from gbuftools.profiles.schema import CONFIDENCE, load_profile_file
+from tests.toml_text import write_toml
 
 ROOT = Path(__file__).resolve().parents[2]
 UNREAL = ROOT / "engine_profiles" / "unreal-gbuffer.toml"
@@ -26,35 +25,6 @@ BUILTINS = discover()
 
 def unreal_data() -> dict[str, Any]:
     return tomllib.loads(UNREAL.read_text(encoding="utf-8"))
-
-
-# --- a tiny TOML writer: every table inline, which TOML allows at any depth ---------------------
-
-def _toml_value(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, float):
-        if math.isnan(v):
-            return "nan"
-        if math.isinf(v):
-            return "inf" if v > 0 else "-inf"
-        return repr(v)
-    if isinstance(v, str):
-        # JSON string escapes are a subset of TOML basic-string escapes.
-        return json.dumps(v)
-    if isinstance(v, list):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    if isinstance(v, dict):
-        return "{ " + ", ".join(f"{json.dumps(k)} = {_toml_value(x)}" for k, x in v.items()) + " }"
-    raise TypeError(f"cannot write {type(v).__name__} as TOML")
-
-
-def write_toml(path: Path, data: dict[str, Any]) -> Path:
-    path.write_text("".join(f"{json.dumps(k)} = {_toml_value(v)}\n" for k, v in data.items()),
-                    encoding="utf-8")
-    return path
 
 
 def test_toml_writer_round_trips_the_unreal_profile(tmp_path: Path) -> None:
