@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import json
-from collections.abc import Callable
+import secrets
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -99,3 +100,15 @@ def make_capture(tmp_path: Path) -> Callable[..., Path]:
 @pytest.fixture
 def runner() -> CliRunner:
     return CliRunner()
+
+
+@pytest.fixture
+def memory() -> Iterator[str]:
+    """A fresh folder of fsspec's process-wide memory file system, removed afterwards."""
+    import fsspec
+
+    fs = fsspec.filesystem("memory")
+    folder = f"/gbuf-test-{secrets.token_hex(4)}"
+    yield f"memory://{folder}"
+    if fs.exists(folder):
+        fs.rm(folder, recursive=True)

@@ -9,10 +9,8 @@ from __future__ import annotations
 
 import errno
 import json
-import secrets
 import shutil
 import sys
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -27,28 +25,12 @@ from gbuftools.manifest import MANIFEST, Interrupted
 from gbuftools.pipeline import decode_dir, evaluate_dir, segment_dir
 from gbuftools.profiles import load_profile
 from gbuftools.rules import load_rules
+from tests.remote_support import upload_tree
 
 ROOT = Path(__file__).resolve().parents[2]
 GBUFFER = ROOT / "sample_dumps" / "unreal-gbuffer"
 RULES = ROOT / "examples" / "rules" / "sample_scene.toml"
 PROFILE = ["-p", "unreal-gbuffer"]
-
-
-@pytest.fixture
-def memory() -> Iterator[str]:
-    """A fresh folder of fsspec's memory file system (``memory:///gbuf-…``), removed afterwards."""
-    fs = fsspec.filesystem("memory")
-    folder = f"/gbuf-runs-{secrets.token_hex(4)}"
-    yield f"memory://{folder}"
-    if fs.exists(folder):
-        fs.rm(folder, recursive=True)
-
-
-def upload(local: Path, url: str) -> None:
-    fs, root = fsspec.core.url_to_fs(url)
-    for path in sorted(local.rglob("*")):
-        if path.is_file():
-            fs.pipe_file(f"{root}/{path.relative_to(local).as_posix()}", path.read_bytes())
 
 
 def remote_files(url: str) -> dict[str, bytes]:
@@ -83,7 +65,7 @@ def invoke(*args: str) -> Any:
 
 
 def test_cli_evaluate_of_a_memory_capture_equals_the_local_report(tmp_path: Path, memory: str) -> None:
-    upload(GBUFFER, f"{memory}/cap")
+    upload_tree(GBUFFER, f"{memory}/cap")
     local = invoke("evaluate", str(GBUFFER), *PROFILE, "-r", str(RULES), "--jobs", "1", "-o", str(tmp_path / "r.json"))
     assert local.exit_code == 0, local.stderr
     remote = invoke("evaluate", f"{memory}/cap", *PROFILE, "-r", str(RULES), "--jobs", "1",
@@ -119,7 +101,7 @@ def test_cli_evaluate_of_a_memory_capture_equals_the_local_report(tmp_path: Path
 @pytest.mark.parametrize("command", [["decode"], ["segment", "-r", str(RULES)]], ids=["decode", "segment"])
 def test_cli_outputs_at_a_url_are_byte_identical_to_local_ones(command: list[str], tmp_path: Path,
                                                                memory: str) -> None:
-    upload(GBUFFER, f"{memory}/cap")
+    upload_tree(GBUFFER, f"{memory}/cap")
     local = invoke(command[0], str(GBUFFER), *PROFILE, *command[1:], "--jobs", "1", "-o", str(tmp_path / "out"))
     assert local.exit_code == 0, local.stderr
     remote = invoke(command[0], f"{memory}/cap", *PROFILE, *command[1:], "--jobs", "1", "-o", f"{memory}/out")
@@ -162,7 +144,7 @@ def test_a_dir_capture_read_by_two_workers_equals_a_local_run(tmp_path: Path) ->
 
 
 def test_resume_of_a_url_capture_keeps_unchanged_frames_by_the_listing(tmp_path: Path, memory: str) -> None:
-    upload(GBUFFER, f"{memory}/cap")
+    upload_tree(GBUFFER, f"{memory}/cap")
     prof = load_profile("unreal-gbuffer")
     first = decode_dir(f"{memory}/cap", tmp_path / "out", profile=prof)
     assert len(first.redone) == 3
@@ -181,7 +163,7 @@ def test_a_url_output_killed_mid_run_is_finished_by_resume(tmp_path: Path, memor
     """What a SIGKILL leaves at a URL output is the store's content at that instant: the test takes
     that snapshot after frame 2's commit, puts it in a fresh folder, and resumes from it there."""
     monkeypatch.setattr("gbuftools.pipeline.CHECKPOINT_SECONDS", 0.0)  # a journal segment per frame
-    upload(GBUFFER, f"{memory}/cap")
+    upload_tree(GBUFFER, f"{memory}/cap")
     prof, rules = load_profile("unreal-gbuffer"), load_rules(RULES)
     snapshot: dict[str, bytes] = {}
 
@@ -213,7 +195,7 @@ def test_a_url_output_killed_mid_run_is_finished_by_resume(tmp_path: Path, memor
 
 
 def test_a_stopped_run_publishes_its_manifest(memory: str) -> None:
-    upload(GBUFFER, f"{memory}/cap")
+    upload_tree(GBUFFER, f"{memory}/cap")
     seen: list[str] = []
 
     def stop_after_one(frame_id: str) -> None:
@@ -233,7 +215,7 @@ def test_a_corrupt_frame_of_a_url_capture_fails_alone_naming_its_url(tmp_path: P
     shutil.copytree(GBUFFER, capture)
     broken = capture / "frame0012" / "GBufferB.png"
     broken.write_bytes(broken.read_bytes()[:100])
-    upload(capture, f"{memory}/cap")
+    upload_tree(capture, f"{memory}/cap")
     result = invoke("decode", f"{memory}/cap", *PROFILE, "--jobs", "1", "-o", str(tmp_path / "out"))
     assert result.exit_code == 5, result.stderr
     assert f"{memory}/cap/frame0012/GBufferB.png" in result.stderr
@@ -246,7 +228,7 @@ def test_bad_urls_exit_3_naming_the_url(tmp_path: Path, memory: str, monkeypatch
     assert missing.exit_code == 3 and f"{memory}/nothing: capture folder not found" in missing.stderr
     unknown = invoke("decode", "nosuchproto://bucket/cap", *PROFILE, "-o", str(tmp_path / "out"))
     assert unknown.exit_code == 3 and "nosuchproto://bucket/cap: unknown protocol" in unknown.stderr
-    upload(GBUFFER, f"{memory}/cap")
+    upload_tree(GBUFFER, f"{memory}/cap")
     bad_out = invoke("decode", f"{memory}/cap", *PROFILE, "-o", "nosuchproto://bucket/out")
     assert bad_out.exit_code == 3 and "nosuchproto://bucket/out: unknown protocol" in bad_out.stderr
     scheduled = invoke("decode", f"{memory}/cap", *PROFILE, "-o", f"{memory}/out", "--scheduler", "tcp://127.0.0.1:1")
@@ -272,7 +254,7 @@ def test_bad_urls_exit_3_naming_the_url(tmp_path: Path, memory: str, monkeypatch
 
 
 def test_inspect_and_export_read_a_url_capture(tmp_path: Path, memory: str) -> None:
-    upload(GBUFFER, f"{memory}/cap")
+    upload_tree(GBUFFER, f"{memory}/cap")
     local = invoke("inspect", str(GBUFFER), "--json", "--check")
     remote = invoke("inspect", f"{memory}/cap", "--json", "--check")
     assert local.exit_code == 0 and remote.exit_code == 0, remote.stderr
@@ -296,7 +278,7 @@ def test_inspect_and_export_read_a_url_capture(tmp_path: Path, memory: str) -> N
 
 
 def test_a_frame_whose_object_vanished_after_listing_fails_naming_its_url(memory: str) -> None:
-    upload(GBUFFER, f"{memory}/cap")
+    upload_tree(GBUFFER, f"{memory}/cap")
     from gbuftools.pipeline import open_capture
 
     cap = open_capture(f"{memory}/cap", "unreal-gbuffer")
@@ -324,7 +306,7 @@ class LocalDiskFullMemoryFileSystem(MemoryFileSystem):
 
 def test_a_full_local_disk_for_frame_copies_ends_the_run_naming_it(tmp_path: Path, memory: str) -> None:
     fsspec.register_implementation("gbuf-tmpfull", LocalDiskFullMemoryFileSystem, clobber=True)
-    upload(GBUFFER, f"{memory}/cap")
+    upload_tree(GBUFFER, f"{memory}/cap")
     url = f"{memory}/cap".replace("memory://", "gbuf-tmpfull://")
     result = invoke("decode", url, *PROFILE, "--jobs", "1", "-o", str(tmp_path / "out"))
     # Not exit 5 with every frame failed in turn: the run stops at the first, as for a full output disk.

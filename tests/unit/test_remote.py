@@ -11,10 +11,9 @@ import dataclasses
 import errno
 import os
 import pickle
-import secrets
 import subprocess
 import sys
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -40,26 +39,9 @@ from gbuftools.io.remote import (
 from gbuftools.manifest import output_facts
 from gbuftools.pipeline import open_capture
 from gbuftools.profiles import Profile
+from tests.remote_support import upload_tree
 
 ROOT = Path(__file__).resolve().parents[2]
-
-
-@pytest.fixture
-def memory_url() -> Iterator[str]:
-    """A fresh folder of fsspec's process-wide memory file system, removed afterwards."""
-    fs = fsspec.filesystem("memory")
-    folder = f"/gbuf-test-{secrets.token_hex(4)}"
-    yield f"memory://{folder}"
-    if fs.exists(folder):
-        fs.rm(folder, recursive=True)
-
-
-def upload_tree(local: Path, url: str) -> None:
-    """Copy every file under ``local`` (hidden ones and deep ones too) to ``url``."""
-    fs, root = open_fs(url)
-    for path in sorted(local.rglob("*")):
-        if path.is_file() and not path.is_symlink():
-            fs.pipe_file(f"{root}/{path.relative_to(local).as_posix()}", path.read_bytes())
 
 
 def write_tree(root: Path) -> Path:
@@ -89,10 +71,10 @@ def test_a_path_object_is_never_a_url() -> None:
     assert not is_url(Path("s3://bucket/cap"))
 
 
-def test_memory_listing_equals_the_local_listing_of_the_same_tree(tmp_path: Path, memory_url: str) -> None:
+def test_memory_listing_equals_the_local_listing_of_the_same_tree(tmp_path: Path, memory: str) -> None:
     local = write_tree(tmp_path / "cap")
-    upload_tree(local, memory_url)
-    listed = list_capture(memory_url)
+    upload_tree(local, memory)
+    listed = list_capture(memory)
     assert listed == sorted(_listing(local))
     # The rules themselves, so that equal-but-wrong listings cannot pass.
     assert "frame0001/GBufferA.exr" in listed and "f1_GBufferA.exr" in listed
@@ -113,20 +95,20 @@ def test_file_url_listing_equals_the_local_listing_with_links(tmp_path: Path) ->
     assert facts["notes.txt"] == {"size": 9, "version": f"mtime_ns:{(local / 'notes.txt').stat().st_mtime_ns}"}
 
 
-def test_a_missing_capture_or_a_file_is_refused_naming_the_url(memory_url: str) -> None:
-    with pytest.raises(CaptureError, match=rf"^{memory_url}/nothing: capture folder not found$"):
-        list_capture(f"{memory_url}/nothing")
-    fs, root = open_fs(memory_url)
+def test_a_missing_capture_or_a_file_is_refused_naming_the_url(memory: str) -> None:
+    with pytest.raises(CaptureError, match=rf"^{memory}/nothing: capture folder not found$"):
+        list_capture(f"{memory}/nothing")
+    fs, root = open_fs(memory)
     fs.pipe_file(f"{root}/a_file", b"x")
-    with pytest.raises(CaptureError, match=rf"^{memory_url}/a_file: not a folder$"):
-        list_capture(f"{memory_url}/a_file")
+    with pytest.raises(CaptureError, match=rf"^{memory}/a_file: not a folder$"):
+        list_capture(f"{memory}/a_file")
 
 
-def test_fetch_downloads_exactly_the_named_files_and_removes_them(tmp_path: Path, memory_url: str) -> None:
+def test_fetch_downloads_exactly_the_named_files_and_removes_them(tmp_path: Path, memory: str) -> None:
     local = write_tree(tmp_path / "cap")
-    upload_tree(local, memory_url)
+    upload_tree(local, memory)
     cache = tmp_path / "cache"
-    capture = RemoteCapture(memory_url, cache=cache)
+    capture = RemoteCapture(memory, cache=cache)
     wanted = ["frame0001/GBufferA.exr", "frame0001/camera.json", "camera.json"]
     with capture.fetch(wanted) as got:
         present = sorted(p.relative_to(got.root).as_posix() for p in got.root.rglob("*") if p.is_file())
@@ -140,13 +122,13 @@ def test_fetch_downloads_exactly_the_named_files_and_removes_them(tmp_path: Path
     assert list(cache.iterdir()) == []
 
 
-def test_fetch_cleans_up_when_the_block_fails(tmp_path: Path, memory_url: str) -> None:
-    upload_tree(write_tree(tmp_path / "cap"), memory_url)
+def test_fetch_cleans_up_when_the_block_fails(tmp_path: Path, memory: str) -> None:
+    upload_tree(write_tree(tmp_path / "cap"), memory)
     cache = tmp_path / "cache"
     seen = []
 
     def fail_inside() -> None:
-        with RemoteCapture(memory_url, cache=cache).fetch(["camera.json"]) as got:
+        with RemoteCapture(memory, cache=cache).fetch(["camera.json"]) as got:
             seen.append(got["camera.json"].is_file())
             raise KeyError("boom")
 
@@ -156,11 +138,11 @@ def test_fetch_cleans_up_when_the_block_fails(tmp_path: Path, memory_url: str) -
     assert list(cache.iterdir()) == []
 
 
-def test_fetching_a_missing_object_names_its_url_and_leaves_nothing(tmp_path: Path, memory_url: str) -> None:
-    upload_tree(write_tree(tmp_path / "cap"), memory_url)
+def test_fetching_a_missing_object_names_its_url_and_leaves_nothing(tmp_path: Path, memory: str) -> None:
+    upload_tree(write_tree(tmp_path / "cap"), memory)
     cache = tmp_path / "cache"
-    capture = RemoteCapture(memory_url, cache=cache)
-    with pytest.raises(CaptureError, match=rf"^{memory_url}/frame0009/GBufferA.exr: file not found$"), \
+    capture = RemoteCapture(memory, cache=cache)
+    with pytest.raises(CaptureError, match=rf"^{memory}/frame0009/GBufferA.exr: file not found$"), \
             capture.fetch(["camera.json", "frame0009/GBufferA.exr"]):
         pytest.fail("the block must not run when a file is missing")
     assert list(cache.iterdir()) == []
@@ -190,12 +172,12 @@ class FlakyMemoryFileSystem(MemoryFileSystem):
     (ClientError("503 Service Unavailable"), "cannot download: ClientError: 503 Service Unavailable"),
     (PermissionError(errno.EACCES, "Access Denied"), "permission denied: Access Denied"),
 ])
-def test_a_failed_download_is_a_capture_error_naming_the_url(tmp_path: Path, memory_url: str,
+def test_a_failed_download_is_a_capture_error_naming_the_url(tmp_path: Path, memory: str,
                                                               monkeypatch: pytest.MonkeyPatch,
                                                               failure: BaseException, reason: str) -> None:
     fsspec.register_implementation("gbuf-flaky", FlakyMemoryFileSystem, clobber=True)
     monkeypatch.setattr(FlakyMemoryFileSystem, "failure", failure)
-    url = memory_url.replace("memory://", "gbuf-flaky://")
+    url = memory.replace("memory://", "gbuf-flaky://")
     cache = tmp_path / "cache"
     with pytest.raises(CaptureError, match=rf"^{url}/f1_GBufferA.exr: {reason}$"), \
             RemoteCapture(url, cache=cache).fetch(["f1_GBufferA.exr"]):
@@ -204,9 +186,9 @@ def test_a_failed_download_is_a_capture_error_naming_the_url(tmp_path: Path, mem
 
 
 @pytest.mark.parametrize("rel", ["../outside.exr", "/etc/passwd", "a/../../b", "a//b", ""])
-def test_fetch_refuses_names_outside_the_capture(memory_url: str, rel: str) -> None:
+def test_fetch_refuses_names_outside_the_capture(memory: str, rel: str) -> None:
     with pytest.raises(CaptureError, match="is not a relative file name inside it"), \
-            RemoteCapture(memory_url).fetch([rel]):
+            RemoteCapture(memory).fetch([rel]):
         pytest.fail("the block must not run")
 
 
@@ -216,12 +198,12 @@ def exr_channels() -> dict[str, np.ndarray]:
             "id": rng.integers(0, 2**32 - 1, (6, 5), dtype=np.uint32)}
 
 
-def test_an_exr_uploaded_then_fetched_reads_as_the_original(tmp_path: Path, memory_url: str) -> None:
+def test_an_exr_uploaded_then_fetched_reads_as_the_original(tmp_path: Path, memory: str) -> None:
     original = tmp_path / "frame0001_GBufferA.exr"
     write_exr(original, exr_channels(), {"capture/engine": "unreal 5.4"})
-    upload_tree(tmp_path, memory_url)
+    upload_tree(tmp_path, memory)
     expected = read_image_file(original)
-    with RemoteCapture(memory_url).fetch(["frame0001_GBufferA.exr"]) as got:
+    with RemoteCapture(memory).fetch(["frame0001_GBufferA.exr"]) as got:
         image = read_image_file(got["frame0001_GBufferA.exr"])
     assert sorted(image.channels) == sorted(expected.channels) == ["G", "R", "id"]
     for name, arr in expected.channels.items():
@@ -231,26 +213,26 @@ def test_an_exr_uploaded_then_fetched_reads_as_the_original(tmp_path: Path, memo
     assert image.attributes["capture/engine"] == "unreal 5.4"
 
 
-def test_a_corrupt_file_read_inside_fetch_is_named_by_its_url(tmp_path: Path, memory_url: str) -> None:
+def test_a_corrupt_file_read_inside_fetch_is_named_by_its_url(tmp_path: Path, memory: str) -> None:
     (tmp_path / "bad_GBufferA.exr").write_bytes(b"v/1\x01 not an exr at all")
-    upload_tree(tmp_path, memory_url)
-    with pytest.raises(CaptureError) as info, RemoteCapture(memory_url).fetch(["bad_GBufferA.exr"]) as got:
+    upload_tree(tmp_path, memory)
+    with pytest.raises(CaptureError) as info, RemoteCapture(memory).fetch(["bad_GBufferA.exr"]) as got:
         read_image_file(got["bad_GBufferA.exr"])
     message = str(info.value)
-    assert message.startswith(f"{memory_url}/bad_GBufferA.exr")
+    assert message.startswith(f"{memory}/bad_GBufferA.exr")
     assert "gbuf-fetch-" not in message
     assert isinstance(info.value.__cause__, CaptureError)  # the local message is kept as the cause
 
 
 def test_a_remote_frame_decodes_as_the_local_one(make_capture: Callable[..., Path], unreal: Profile,
-                                                 memory_url: str) -> None:
+                                                 memory: str) -> None:
     from tests.conftest import random_canonical
 
     frames = {f"frame{i:04d}": random_canonical(unreal, 8, 6, seed=i) for i in (1, 2)}
     local = make_capture(unreal, frames, layout="folder")
-    upload_tree(local, memory_url)
+    upload_tree(local, memory)
     cap = open_capture(local, unreal)
-    remote = RemoteCapture(memory_url)
+    remote = RemoteCapture(memory)
     listing = set(remote.listing())
     for frame in cap.frames:
         # What the lead's Capture.read does for a URL: relative names, fetch, read the copies.
@@ -270,16 +252,16 @@ def test_a_remote_frame_decodes_as_the_local_one(make_capture: Callable[..., Pat
 
 
 def test_fetch_then_publish_gives_the_bytes_of_a_local_decode(make_capture: Callable[..., Path], unreal: Profile,
-                                                               tmp_path: Path, memory_url: str) -> None:
+                                                               tmp_path: Path, memory: str) -> None:
     from gbuftools.pipeline import decode_dir, frame_to_exr_channels
     from tests.conftest import random_canonical
 
     local = make_capture(unreal, {f"f{i}": random_canonical(unreal, 6, 4, seed=i) for i in (1, 2)})
-    upload_tree(local, f"{memory_url}/cap")
+    upload_tree(local, f"{memory}/cap")
     decode_dir(local, tmp_path / "out", profile=unreal)
     cap = open_capture(local, unreal)
-    remote = RemoteCapture(f"{memory_url}/cap")
-    with RemoteOutput(f"{memory_url}/out") as out:
+    remote = RemoteCapture(f"{memory}/cap")
+    with RemoteOutput(f"{memory}/out") as out:
         for frame in cap.frames:
             rel = dataclasses.replace(frame, files={t: p.relative_to(local) for t, p in frame.files.items()},
                                       folder=Path())
@@ -318,10 +300,10 @@ def test_a_pickled_remote_capture_fetches_in_a_fresh_process(tmp_path: Path) -> 
     assert list((tmp_path / "cache").iterdir()) == []
 
 
-def test_stat_gives_size_and_a_version_that_changes_with_the_file(memory_url: str) -> None:
-    fs, root = open_fs(memory_url)
+def test_stat_gives_size_and_a_version_that_changes_with_the_file(memory: str) -> None:
+    fs, root = open_fs(memory)
     fs.pipe_file(f"{root}/a.exr", b"12345")
-    capture = RemoteCapture(memory_url)
+    capture = RemoteCapture(memory)
     first = capture.stat(["a.exr"])["a.exr"]
     assert first["size"] == 5 and first["version"] is not None
     fs.pipe_file(f"{root}/a.exr", b"123456")
@@ -330,7 +312,7 @@ def test_stat_gives_size_and_a_version_that_changes_with_the_file(memory_url: st
     # The listing gives the same facts for every file at once.
     fs.pipe_file(f"{root}/f1/b.exr", b"1")
     assert capture.listing_facts() == {"a.exr": second, "f1/b.exr": capture.stat(["f1/b.exr"])["f1/b.exr"]}
-    with pytest.raises(CaptureError, match=rf"^{memory_url}/b.exr: file not found$"):
+    with pytest.raises(CaptureError, match=rf"^{memory}/b.exr: file not found$"):
         capture.stat(["b.exr"])
 
 
@@ -340,9 +322,9 @@ def remote_names(url: str) -> list[str]:
 
 
 @pytest.mark.parametrize("kind", ["memory", "file"])
-def test_publish_replaces_whole_files_and_leaves_no_temporary_name(tmp_path: Path, memory_url: str,
+def test_publish_replaces_whole_files_and_leaves_no_temporary_name(tmp_path: Path, memory: str,
                                                                     kind: str) -> None:
-    url = memory_url if kind == "memory" else (tmp_path / "out").as_uri()
+    url = memory if kind == "memory" else (tmp_path / "out").as_uri()
     fs, root = open_fs(url)
     fs.makedirs(f"{root}/images", exist_ok=True)
     fs.pipe_file(f"{root}/images/f1.png", b"old")
@@ -401,33 +383,33 @@ def test_a_failed_upload_leaves_the_destination_as_it_was(tmp_path: Path) -> Non
     assert (dest / "f1.exr").read_bytes() == b"the good old frame"
 
 
-def test_a_failed_rename_leaves_the_destination_as_it_was(memory_url: str) -> None:
+def test_a_failed_rename_leaves_the_destination_as_it_was(memory: str) -> None:
     fsspec.register_implementation("gbuf-norename", NoRenameMemoryFileSystem, clobber=True)
-    url = memory_url.replace("memory://", "gbuf-norename://")
-    fs, root = open_fs(memory_url)
+    url = memory.replace("memory://", "gbuf-norename://")
+    fs, root = open_fs(memory)
     fs.pipe_file(f"{root}/f1.png", b"old")
     with RemoteOutput(url) as out:
         out.staged("f1.png").write_bytes(b"new")
         with pytest.raises(OutputError, match=rf"^{url}/f1.png: cannot upload: rename refused$"):
             out.publish("f1.png")
-    assert remote_names(memory_url) == ["f1.png"]
+    assert remote_names(memory) == ["f1.png"]
     assert fs.cat_file(f"{root}/f1.png") == b"old"
 
 
-def test_remove_stale_deletes_only_interrupted_uploads(memory_url: str) -> None:
-    fs, root = open_fs(memory_url)
+def test_remove_stale_deletes_only_interrupted_uploads(memory: str) -> None:
+    fs, root = open_fs(memory)
     for rel in ["f1.exr", ".f2.0123abcd.gbuf-upload.exr", "images/.f3.deadbeef.gbuf-upload.png", ".hidden",
                 "images/f3.png", ".f4.0123abcd.tmp.exr"]:
         fs.pipe_file(f"{root}/{rel}", b"x")
-    with RemoteOutput(memory_url) as out:
+    with RemoteOutput(memory) as out:
         assert sorted(out.remove_stale()) == [".f2.0123abcd.gbuf-upload.exr", "images/.f3.deadbeef.gbuf-upload.png"]
-    assert remote_names(memory_url) == [".f4.0123abcd.tmp.exr", ".hidden", "f1.exr", "images/f3.png"]
+    assert remote_names(memory) == [".f4.0123abcd.tmp.exr", ".hidden", "f1.exr", "images/f3.png"]
 
 
-def test_exists_read_bytes_facts_and_remove(tmp_path: Path, memory_url: str) -> None:
+def test_exists_read_bytes_facts_and_remove(tmp_path: Path, memory: str) -> None:
     data = b'{"format": "gbuftools-manifest"}\n' * 50000  # over one read chunk
     (tmp_path / "same.json").write_bytes(data)
-    with RemoteOutput(memory_url) as out:
+    with RemoteOutput(memory) as out:
         assert not out.exists("gbuf-manifest.json")
         assert out.read_bytes("gbuf-manifest.json") is None
         assert out.facts("gbuf-manifest.json") is None
@@ -443,12 +425,12 @@ def test_exists_read_bytes_facts_and_remove(tmp_path: Path, memory_url: str) -> 
         out.remove("gbuf-manifest.json")
         out.remove("gbuf-manifest.json")
         assert not out.exists("gbuf-manifest.json")
-    with RemoteOutput(f"{memory_url}/never-made") as empty:
+    with RemoteOutput(f"{memory}/never-made") as empty:
         assert empty.names() == [] and empty.files() == []
 
 
-def test_publishing_what_was_not_written_is_an_output_error(memory_url: str) -> None:
-    with RemoteOutput(memory_url) as out, pytest.raises(OutputError, match=rf"^{memory_url}/f1.exr: nothing to upload"):
+def test_publishing_what_was_not_written_is_an_output_error(memory: str) -> None:
+    with RemoteOutput(memory) as out, pytest.raises(OutputError, match=rf"^{memory}/f1.exr: nothing to upload"):
         out.publish("f1.exr")
 
 
