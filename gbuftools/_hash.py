@@ -6,8 +6,8 @@ from pathlib import Path
 from typing import Any
 
 # The hash only tells whether a file changed between two runs; it guards against accidents,
-# not adversaries. xxh3-128 hashes ~10 GB/s here against ~1 GB/s for sha256: a 1080p frame's
-# 66 MB of uncompressed EXR inputs took 85 ms with sha256, more than the frame, and 11 ms now.
+# not adversaries. A 1080p frame's 66 MB of uncompressed EXR inputs took 50 ms with sha256,
+# more than processing the frame, and 12 ms with xxh3-128 (benchmarks/bench_hash.py).
 HASH = "xxh3_128"
 CHUNK = 1 << 20
 
