@@ -9,9 +9,10 @@ import sys
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Collection, Iterator, Mapping, Sequence
 from typing import Any
 
+from gbuftools._cores import cores, cpu_set
 from gbuftools._malloc import keep_freed_memory
 from gbuftools._version import __version__
 from gbuftools.errors import SchedulerError
@@ -161,30 +162,25 @@ def _in_flight(client: Any, address: str) -> int:
     return TASKS_PER_THREAD * max(1, threads)
 
 
-def cores() -> int:
-    """Cores this process may run on (a Slurm or cgroup CPU set, else every core)."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        return os.cpu_count() or 1
+def threads_per_host(nthreads: Mapping[str, int], host_cpus: Mapping[str, Collection[int]]) -> dict[str, int]:
+    """Kernel and EXR threads for each task, per host: the CPUs its workers may run on, together,
+    // the task threads of every worker on it, at least 1, so that tasks x kernel threads never
+    exceed the host's CPUs. Workers sharing every CPU count them once; workers pinned to disjoint
+    CPU sets (a Slurm job step each, say) add theirs up.
 
-
-def threads_per_host(nthreads: Mapping[str, int], host_cores: Mapping[str, int]) -> dict[str, int]:
-    """Kernel and EXR threads for each task, per host: the host's cores // the task threads of
-    every worker on it, at least 1, so workers x threads x kernel threads never exceed its cores.
-
-    ``nthreads`` and ``host_cores`` map worker addresses to their task threads and cores; a host
-    none of whose workers' cores are known is left out (its workers fall back to their own count)."""
+    ``nthreads`` maps worker addresses to their task threads, ``host_cpus`` to the ids of the CPUs
+    they may run on; a host none of whose workers' CPUs are known is left out (its workers fall
+    back to their own count)."""
     from distributed.comm import get_address_host
 
     workers: dict[str, int] = {}
-    machine: dict[str, int] = {}
+    machine: dict[str, set[int]] = {}
     for addr, n in nthreads.items():
         host = get_address_host(addr)
         workers[host] = workers.get(host, 0) + n
-        if addr in host_cores:
-            machine[host] = min(machine.get(host, host_cores[addr]), host_cores[addr])
-    return {host: max(1, machine[host] // n) for host, n in workers.items() if host in machine and n}
+        if addr in host_cpus:
+            machine.setdefault(host, set()).update(host_cpus[addr])
+    return {host: max(1, len(machine[host]) // n) for host, n in workers.items() if host in machine and n}
 
 
 def thread_settings() -> dict[str, int | str | None]:
@@ -196,8 +192,8 @@ def thread_settings() -> dict[str, int | str | None]:
     return found
 
 
-def _facts() -> tuple[int, str]:
-    return cores(), __version__
+def _facts() -> tuple[tuple[int, ...], str]:
+    return tuple(sorted(cpu_set())), __version__
 
 
 def _thread_plan(client: Any, address: str) -> dict[str, int]:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import dataclasses
 import errno
@@ -22,6 +23,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from gbuftools._cores import cores
 from gbuftools._hash import HASH
 from gbuftools._malloc import keep_freed_memory
 from gbuftools._typing import AnyArray, IndexArray
@@ -71,6 +73,8 @@ from gbuftools.report import FrameResult, Report
 from gbuftools.rules import RuleSet
 
 if TYPE_CHECKING:
+    import concurrent.futures
+
     from gbuftools.io.remote import RemoteCapture, RemoteOutput
 
 log = logging.getLogger("gbuftools")
@@ -501,8 +505,8 @@ def resolve_jobs(jobs: int | None, capture: Capture) -> int:
         if jobs < 1:
             raise ValueError(f"jobs: expected a positive number of processes, found {jobs}")
         return jobs
-    cores = os.cpu_count() or 1
-    return cores if len(capture.frames) >= MIN_FRAMES_PER_JOB * cores else 1
+    n = cores()
+    return n if len(capture.frames) >= MIN_FRAMES_PER_JOB * n else 1
 
 
 _WORKER: dict[str, Any] = {}
@@ -702,6 +706,31 @@ def _frame_work(cap: Capture, lcap: Capture, frame: FrameFiles, kind: str, args:
     return frame.frame_id, {"inputs": inputs, "outputs": outputs, "seconds": seconds}, None
 
 
+# Frames submitted per worker process ahead of the one the run is waiting for: one running and
+# one queued keeps a worker busy while the parent commits a result, and a 100 000-frame run holds
+# no more than this many futures and results (pool.map would submit every frame at once).
+TASKS_PER_WORKER = 2
+
+
+def ordered_window(pool: concurrent.futures.Executor, fn: Callable[[int], Any], n: int,
+                   window: int) -> Iterator[Any]:
+    """``fn(i)`` for i in range(n) on ``pool``, yielded in order, with at most ``window`` submitted
+    and not yet yielded; pending ones are cancelled when the caller stops early."""
+    pending: collections.deque[concurrent.futures.Future[Any]] = collections.deque()
+    indices = iter(range(n))
+    try:
+        for i in itertools.islice(indices, max(1, window)):
+            pending.append(pool.submit(fn, i))
+        while pending:
+            result = pending.popleft().result()
+            for i in itertools.islice(indices, 1):
+                pending.append(pool.submit(fn, i))
+            yield result
+    finally:
+        for future in pending:
+            future.cancel()
+
+
 def map_frames(capture: Capture, job: tuple[Any, ...], jobs: int, task: FrameTask | None = None, *,
                scheduler: str | None = None) -> Iterator[tuple[str, Any, CaptureError | None]]:
     """``task(capture, job, i)`` for every frame i, in ``jobs`` processes: (frame id, result or
@@ -745,14 +774,14 @@ def map_frames(capture: Capture, job: tuple[Any, ...], jobs: int, task: FrameTas
     import concurrent.futures
     import multiprocessing
 
-    threads = max(1, (os.cpu_count() or 1) // jobs)
+    threads = max(1, cores() // jobs)
     # spawn, not fork: a forked child inherits the parent's OpenMP thread pool in an unusable
     # state once a parallel kernel has run.
     with concurrent.futures.ProcessPoolExecutor(
             max_workers=jobs, mp_context=multiprocessing.get_context("spawn"),
             initializer=_worker_init, initargs=(capture, job, threads, task, os.getpid())) as pool:
         try:
-            yield from pool.map(_worker_task, range(len(capture.frames)))
+            yield from ordered_window(pool, _worker_task, len(capture.frames), TASKS_PER_WORKER * jobs)
         except concurrent.futures.process.BrokenProcessPool as err:
             raise CaptureError(f"{capture.where}: a worker process died ({err}); rerun with --jobs 1 to see "
                                "the frame that kills it") from err

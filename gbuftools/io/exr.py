@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import OpenEXR
 
+from gbuftools._cores import cores
 from gbuftools._typing import AnyArray
 from gbuftools.errors import CaptureError
 from gbuftools.io._atomic import atomic_path
@@ -21,9 +22,9 @@ LOSSY = {"B44_COMPRESSION", "B44A_COMPRESSION", "DWAA_COMPRESSION", "DWAB_COMPRE
 
 
 def io_threads() -> int:
-    """Threads for decompressing EXR blocks: ``GBUFTOOLS_IO_THREADS``, else every core."""
+    """Threads for decompressing EXR blocks: ``GBUFTOOLS_IO_THREADS``, else one per core this process may use."""
     value = os.environ.get("GBUFTOOLS_IO_THREADS", "")
-    return max(1, int(value)) if value.isdigit() else (os.cpu_count() or 1)
+    return max(1, int(value)) if value.isdigit() else cores()
 
 
 @functools.cache

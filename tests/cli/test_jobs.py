@@ -1,15 +1,22 @@
-"""evaluate --jobs: frames scored by worker processes give the report of one process, in frame order."""
+"""--jobs: worker processes give one process's report and files, in frame order, a few frames at a time."""
 
 from __future__ import annotations
 
+import concurrent.futures
+import itertools
 import json
 import os
 import shutil
+import subprocess
+import sys
+import time
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
 
+from gbuftools._cores import cores
 from gbuftools.cli import cli
 from gbuftools.manifest import MANIFEST, without_timing
 from gbuftools.pipeline import (
@@ -18,6 +25,7 @@ from gbuftools.pipeline import (
     _worker_init,
     evaluate_dir,
     open_capture,
+    ordered_window,
     resolve_jobs,
 )
 from gbuftools.rules import load_rules
@@ -66,7 +74,7 @@ def test_default_jobs_and_threads_per_worker(monkeypatch: pytest.MonkeyPatch) ->
     cap = open_capture(GBUFFER, "unreal-gbuffer")
     # Three frames do not repay starting workers; an explicit count is taken as given.
     assert resolve_jobs(None, cap) == 1 and resolve_jobs(3, cap) == 3
-    assert MIN_FRAMES_PER_JOB * (os.cpu_count() or 1) > len(cap.frames)
+    assert MIN_FRAMES_PER_JOB * cores() > len(cap.frames)
     with pytest.raises(ValueError, match="positive"):
         resolve_jobs(0, cap)
     # A worker's kernels and EXR reads get cores // jobs threads, so jobs x threads <= cores.
@@ -74,6 +82,26 @@ def test_default_jobs_and_threads_per_worker(monkeypatch: pytest.MonkeyPatch) ->
     monkeypatch.setenv("GBUFTOOLS_IO_THREADS", "99")
     _worker_init(cap, ("score", load_rules(RULES), None, None), 1, _frame_task, os.getppid())
     assert os.environ["NUMBA_NUM_THREADS"] == "1" and os.environ["GBUFTOOLS_IO_THREADS"] == "1"
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity") or len(os.sched_getaffinity(0)) < 2,
+                    reason="needs a CPU affinity mask to narrow")
+def test_defaults_count_the_cpus_this_process_may_use_not_the_machine() -> None:
+    # A process pinned to one CPU (a Slurm job or container given 1 of the machine's cores) gets
+    # one worker, one worker thread and one EXR thread, where os.cpu_count() counts them all.
+    probe = """
+import os, dataclasses
+os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+from gbuftools.io.exr import io_threads
+from gbuftools.pipeline import MIN_FRAMES_PER_JOB, open_capture, resolve_jobs
+cap = open_capture(CAPTURE, "unreal-gbuffer")
+many = dataclasses.replace(cap, frames=cap.frames * MIN_FRAMES_PER_JOB * os.cpu_count())
+print(resolve_jobs(None, many), io_threads(), os.cpu_count())
+""".replace("CAPTURE", repr(str(GBUFFER)))
+    env = {k: v for k, v in os.environ.items() if k not in ("GBUFTOOLS_IO_THREADS", "NUMBA_NUM_THREADS")}
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, env=env, check=True)
+    jobs, io, machine = map(int, out.stdout.split())
+    assert (jobs, io) == (1, 1) and machine >= 2
 
 
 @pytest.mark.parametrize("command", [["decode"], ["segment", "-r", str(RULES)]], ids=["decode", "segment"])
@@ -116,3 +144,36 @@ def test_fit_scores_are_the_same_at_any_jobs(tmp_path: Path) -> None:
     assert one.text.split("format =", 1)[1] == two.text.split("format =", 1)[1]
     for split in ("train", "held_out"):
         assert one.scores[split].counts.tolist() == two.scores[split].counts.tolist()
+
+
+class _CountingPool:
+    """A thread pool that counts the tasks submitted to it and run by it."""
+
+    def __init__(self, pool: concurrent.futures.ThreadPoolExecutor) -> None:
+        self.pool, self.submitted, self.ran = pool, 0, 0
+
+    def submit(self, fn: Callable[[int], int], i: int) -> concurrent.futures.Future[int]:
+        self.submitted += 1
+
+        def run() -> int:
+            self.ran += 1
+            return fn(i)
+
+        return self.pool.submit(run)
+
+
+def test_worker_queue_holds_a_few_frames_per_worker_however_long_the_capture() -> None:
+    # 10 000 frames on 2 workers: at every result at most the window is submitted ahead of it,
+    # results come in frame order, and a run stopped early runs nothing more than its window.
+    with concurrent.futures.ThreadPoolExecutor(2) as threads:
+        pool = _CountingPool(threads)
+        results = []
+        for k, value in enumerate(ordered_window(pool, lambda i: i * i, 10_000, 4), start=1):
+            assert pool.submitted <= k + 4
+            results.append(value)
+        assert results == [i * i for i in range(10_000)]
+        pool = _CountingPool(threads)
+        gen = ordered_window(pool, lambda i: time.sleep(0.001) or i, 10_000, 4)
+        assert list(itertools.islice(gen, 10)) == list(range(10))
+        gen.close()
+    assert pool.submitted <= 14 and pool.ran <= 14

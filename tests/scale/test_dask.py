@@ -18,8 +18,9 @@ import distributed
 import pytest
 from click.testing import CliRunner
 
+from gbuftools._cores import cores
 from gbuftools.cli import cli
-from gbuftools.distributed import TASKS_PER_THREAD, SchedulerError, cores, thread_settings, threads_per_host
+from gbuftools.distributed import TASKS_PER_THREAD, SchedulerError, thread_settings, threads_per_host
 from gbuftools.export import export_dir
 from gbuftools.metrics import DEFAULT_BOUNDARY_TOLERANCE
 from gbuftools.pipeline import decode_dir, evaluate_dir, map_frames, open_capture, rules_channels, segment_dir
@@ -87,13 +88,26 @@ def _free_port() -> int:
 def test_threads_per_host_share_the_cores_of_a_machine() -> None:
     nthreads = {"tcp://10.0.0.1:4001": 4, "tcp://10.0.0.1:4002": 4, "tcp://10.0.0.2:4001": 1,
                 "tcp://10.0.0.3:4001": 8}
-    found = {"tcp://10.0.0.1:4001": 16, "tcp://10.0.0.1:4002": 16, "tcp://10.0.0.2:4001": 8,
-             "tcp://10.0.0.3:4001": 4}
-    # Two 4-thread workers on 16 cores: 2 kernel threads per task; more task threads than
+    every = range(16)
+    found = {"tcp://10.0.0.1:4001": every, "tcp://10.0.0.1:4002": every, "tcp://10.0.0.2:4001": range(8),
+             "tcp://10.0.0.3:4001": range(4)}
+    # Two 4-thread workers sharing 16 cores: 2 kernel threads per task; more task threads than
     # cores still gets one; a worker whose cores are unknown (it died) is left to its own count.
     assert threads_per_host(nthreads, found) == {"10.0.0.1": 2, "10.0.0.2": 8, "10.0.0.3": 1}
-    assert threads_per_host({"tcp://10.0.0.1:4001": 2, "tcp://10.0.0.2:4001": 2}, {"tcp://10.0.0.2:4001": 8}) == {
-        "10.0.0.2": 4}
+    two = {"tcp://10.0.0.1:4001": 2, "tcp://10.0.0.2:4001": 2}
+    assert threads_per_host(two, {"tcp://10.0.0.2:4001": range(8)}) == {"10.0.0.2": 4}
+
+
+def test_workers_pinned_to_disjoint_cpu_sets_add_their_cores_up() -> None:
+    # Two 1-thread workers each pinned to 4 of a host's 8 cores (a Slurm step each) may use 4
+    # kernel threads each; two sharing the same 4 cores, 2 each; overlapping sets count a CPU once.
+    nthreads = {"tcp://10.0.0.1:4001": 1, "tcp://10.0.0.1:4002": 1}
+    assert threads_per_host(nthreads, {"tcp://10.0.0.1:4001": range(4), "tcp://10.0.0.1:4002": range(4, 8)}) == {
+        "10.0.0.1": 4}
+    assert threads_per_host(nthreads, {"tcp://10.0.0.1:4001": range(4), "tcp://10.0.0.1:4002": range(4)}) == {
+        "10.0.0.1": 2}
+    assert threads_per_host(nthreads, {"tcp://10.0.0.1:4001": range(4), "tcp://10.0.0.1:4002": range(2, 6)}) == {
+        "10.0.0.1": 3}
 
 
 def test_scores_on_the_cluster_equal_a_local_run(captures: dict[str, Path], cluster: distributed.LocalCluster,
