@@ -353,13 +353,16 @@ def score_frame(capture: Capture, frame: FrameFiles, rules: RuleSet, *, gt_dir: 
         truth = coded_truth(decoded, rules) or truth_from_channel(decoded, rules)
     label_map, conf = classify(decoded, rules, truth=truth)
     assert conf is not None
+    # The label map and its confusion come from one kernel pass: "classify" is both, "score" the rest.
+    t1 = time.perf_counter()
+    timing["classify"] = t1 - t0
     boundary = None
     if boundary_tolerance is not None:
         boundary = boundary_counts(
             label_map.labels, truth.indices() if isinstance(truth, CodedTruth) else truth,
             class_ids=(0, *(c.id for c in rules.classes)), names=conf.names, tolerance=boundary_tolerance,
             ignore=tuple(i + 1 for i, c in enumerate(rules.classes) if c.ignore_in_eval))
-    timing["classify_score"] = time.perf_counter() - t0
+    timing["score"] = time.perf_counter() - t1
     return decoded, label_map, FrameResult(frame.frame_id, conf, timing, boundary)
 
 
@@ -904,7 +907,7 @@ class Written(list[Path]):
 
 
 # Per-stage seconds a manifest's summary averages over the frames done.
-_STAGES = ("read", "decode", "classify", "classify_score", "write", "hash_inputs")
+_STAGES = ("read", "decode", "classify", "score", "write", "hash_inputs")
 
 
 def _summary(state: RunState) -> dict[str, Any]:
@@ -1107,16 +1110,27 @@ def _run_frames(cap: Capture, manifest: Path, run: dict[str, Any], job: tuple[An
                     record = {"frame": frame_id, "status": "done", "inputs": facts, "result": _result_doc(score),
                               "seconds": {**score.timing, "hash_inputs": hashing}}
                 else:
+                    t0 = time.perf_counter()
                     for name in result["outputs"]:
                         if out is not None:
                             out.publish(name)
                         else:
                             _commit(staging, folder, name)
-                    record = {"frame": frame_id, "status": "done", **result}
+                    # A frame's write is its files written in staging and moved or uploaded into place.
+                    seconds = {**result["seconds"]}
+                    seconds["write"] = seconds.get("write", 0.0) + time.perf_counter() - t0
+                    record = {"frame": frame_id, "status": "done", **result, "seconds": seconds}
                 # In memory first: the frame's files are in place, so a manifest compacted after
                 # an interrupt here must hold the record even if the journal line never landed.
                 new.frames[frame_id] = record
+                t0 = time.perf_counter()
                 journal.append(record)
+                if files is None and error is None:
+                    # A score's only write is its record: timed once it is written, so the time is
+                    # in the compacted manifest and the report, not in the journal line itself.
+                    wrote = time.perf_counter() - t0
+                    record["seconds"]["write"] = wrote
+                    record["result"]["timing"]["write"] = wrote
                 if segments is not None:
                     segments.flush()
                 if progress:

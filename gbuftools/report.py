@@ -13,7 +13,7 @@ from gbuftools.metrics import BOUNDARY_COLUMNS, BoundaryCounts, Confusion
 
 FORMAT = "gbuftools-report"
 FORMAT_VERSION = 1
-STAGES = ("read", "decode", "classify_score")
+STAGES = ("read", "decode", "classify", "score", "write")
 
 
 @dataclass(frozen=True, slots=True)

@@ -10,7 +10,7 @@ import click
 
 from gbuftools.channels import CHANNELS
 from gbuftools.profiles import Profile, ProfileEntry
-from gbuftools.report import Report, to_jsonable
+from gbuftools.report import STAGES, Report, to_jsonable
 
 
 def emit_json(doc: Any) -> None:
@@ -130,8 +130,7 @@ def report(r: Report) -> None:
                              *([f"boundary F ({s['boundary_tolerance']} px)"] if bf else []), "tp", "fp", "fn"]))
     t = doc["timing"]["seconds_per_frame"]
     click.echo(f"\n{len(doc['frames'])} frame(s), {s['pixels']} pixels scored, {s['ignored_pixels']} ignored; "
-               f"seconds per frame: read {_fmt(t['read'])}, decode {_fmt(t['decode'])}, "
-               f"classify+score {_fmt(t['classify_score'])}"
+               "seconds per frame: " + ", ".join(f"{stage} {_fmt(t.get(stage))}" for stage in STAGES)
                + (f"; {doc['timing']['frames_per_second']:.1f} frames/s" if doc["timing"]["frames_per_second"] else ""))
     if doc["failed_frames"]:
         click.echo(f"{len(doc['failed_frames'])} frame(s) failed and are not in the scores:")

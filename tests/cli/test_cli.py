@@ -83,7 +83,9 @@ def test_evaluate_json_schema_and_report_file(runner: CliRunner, tmp_path: Path)
         assert set(scores) >= {"iou", "dice", "precision", "recall", "tp", "fp", "fn"}
     assert [f["frame"] for f in doc["frames"]] == ["frame0000", "frame0012", "frame0024"]
     assert all({"frame", "pixel_accuracy", "classes"} <= set(f) for f in doc["frames"])
-    assert set(doc["timing"]["seconds_per_frame"]) == {"read", "decode", "classify_score"}
+    assert set(doc["timing"]["seconds_per_frame"]) == {"read", "decode", "classify", "score", "write"}
+    # Every stage is timed per frame, the record committed to the manifest (--output) too.
+    assert all(f["timing"][s] > 0 for f in doc["frames"] for s in doc["timing"]["seconds_per_frame"])
     assert doc["profile"]["id"] == "unreal-gbuffer" and len(doc["profile"]["digest"]) == 64
     assert doc["rules"]["id"] == "sample-scene" and len(doc["rules"]["digest"]) == 64
     assert doc["writer"]["name"] == "gbuftools"

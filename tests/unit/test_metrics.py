@@ -175,8 +175,9 @@ def sample_report(scored: tuple[int, ...] = (1, 2, 3)) -> Report:
     f1 = Confusion(np.array([[3, 1, 0, 0], [2, 5, 1, 0], [0, 3, 4, 0], [0, 0, 0, 0]], np.int64), RNAMES, 2)
     f2 = Confusion(np.array([[1, 0, 0, 0], [0, 2, 0, 0], [0, 1, 0, 0], [0, 0, 0, 0]], np.int64), RNAMES, 0)
     return Report(
-        frames=(FrameResult("0001", f1, {"read": 0.25, "decode": 0.5, "classify_score": 0.125}),
-                FrameResult("0002", f2, {"read": 0.75, "decode": 0.5, "classify_score": 0.375})),
+        frames=(FrameResult("0001", f1, {"read": 0.25, "decode": 0.5, "classify": 0.125}),
+                FrameResult("0002", f2, {"read": 0.75, "decode": 0.5, "classify": 0.25,
+                                                                "score": 0.0625, "write": 0.0625})),
         class_names=RNAMES, class_ids=(0, 4, 8, 15), scored=scored,
         profile={"id": "unreal-gbuffer", "digest": "ab" * 32, "options": {"gbufferc_alpha": "ao"}},
         rules={"id": "scene", "digest": "cd" * 32, "path": "scene.toml"},
@@ -211,7 +212,9 @@ def test_report_json_keys_are_stable() -> None:
         assert {"frame", "pixel_accuracy", "classes", "confusion", "timing"} <= set(f)
     assert doc["frames"][1]["pixel_accuracy"] == pytest.approx(3 / 4)
     assert doc["frames"][1]["classes"]["b"]["recall"] == 0.0
-    assert doc["timing"] == {"seconds_per_frame": {"read": 0.5, "decode": 0.5, "classify_score": 0.25},
+    # A stage a frame did not time (no write) counts 0 for it in the mean.
+    assert doc["timing"] == {"seconds_per_frame": {"read": 0.5, "decode": 0.5, "classify": 0.1875,
+                                                   "score": 0.03125, "write": 0.03125},
                              "frames": 2, "frames_per_second": pytest.approx(1 / 1.25)}
     assert doc["confusion"]["rows"] == "truth"
     assert doc["confusion"]["columns"] == "prediction"
@@ -242,7 +245,7 @@ def test_report_of_no_frames_serialises() -> None:
     doc = json.loads(json.dumps(r.to_dict(), allow_nan=False))
     assert doc["summary"]["pixel_accuracy"] is None
     assert doc["summary"]["mean_iou"] is None
-    assert doc["timing"]["seconds_per_frame"] == {"read": None, "decode": None, "classify_score": None}
+    assert doc["timing"]["seconds_per_frame"] == dict.fromkeys(("read", "decode", "classify", "score", "write"))
     assert doc["frames"] == []
 
 
