@@ -287,6 +287,23 @@ def _frames(profile: Profile, path: str | Path, needed: Iterable[str], *, listin
                        needed=needed, profile_id=profile.id, listing=listing, where=where)
 
 
+def ground_truth_folder(gt_dir: str | Path | None, *,
+                        storage_options: Mapping[str, Any] | None = None) -> Path | None:
+    """The local folder of a run's label images, absolute: ``gt_dir`` itself, or for an fsspec URL
+    its label images mirrored into gbuftools' cache (``io.remote.mirror_folder``: only new or
+    changed files are downloaded, and the folder is the same on every run, so a resume keys the
+    label files as the first run did). Label images are small, one per frame; the cache holds them
+    all (``GBUFTOOLS_CACHE_DIR`` moves it)."""
+    if gt_dir is None:
+        return None
+    target = local_or_url(gt_dir)
+    if isinstance(target, Path):
+        return target.absolute()
+    from gbuftools.io.remote import mirror_folder
+
+    return mirror_folder(target, tuple(f".{ext}" for ext in LABEL_EXTENSIONS), storage_options=storage_options)
+
+
 def label_file(gt_dir: Path, frame_id: str) -> Path:
     """The label image ``<gt_dir>/<frame>.{png,tif,tiff}`` of a frame."""
     for ext in LABEL_EXTENSIONS:
@@ -406,10 +423,14 @@ def evaluate_dir(path: str | Path, *, profile: Profile | str, rules: RuleSet, gt
     :func:`open_capture`), and so may ``manifest`` (see :func:`remote_output`).
     """
     profile = _profile(profile)
-    # Absolute, as the workers of --scheduler get it: the manifest keys its label files the same way then.
-    gt = Path(gt_dir).absolute() if gt_dir is not None else None
-    if gt is None and rules.ground_truth is None:
+    if gt_dir is None and rules.ground_truth is None:
         raise CaptureError(f"{rules.path}: no ground truth: add a [ground_truth] table or pass --gt-dir")
+    gt_url = gt_dir if gt_dir is not None and isinstance(local_or_url(gt_dir), str) else None
+    if gt_url is not None and scheduler is not None:
+        raise CaptureError(f"{gt_url}: label images at a URL are copied to this machine, where the cluster's "
+                           "workers cannot read them; with --scheduler give a ground-truth folder the workers share")
+    # Absolute, as the workers of --scheduler get it: the manifest keys its label files the same way then.
+    gt = ground_truth_folder(gt_dir, storage_options=storage_options)
     if gt is not None and not gt.is_dir():
         raise CaptureError(f"{gt}: ground-truth folder not found")
     refuse_undecodable(rules, profile, rules_channels(rules, gt_dir=gt))
@@ -418,42 +439,57 @@ def evaluate_dir(path: str | Path, *, profile: Profile | str, rules: RuleSet, gt
     names = class_names(rules)
     results = []
     failed = []
-    if manifest is None:
-        job: tuple[Any, ...] = ("score", rules, gt, boundary_tolerance)
-        for frame_id, result, error in map_frames(cap, job, resolve_jobs(jobs, cap), scheduler=scheduler):
-            if result is not None:
-                results.append(result)
-            else:
-                if fail_fast:
-                    raise error
-                log.warning("frame %s failed: %s", frame_id, error)
-                failed.append((frame_id, str(error)))
-            if progress:
-                progress(frame_id)
-    else:
-        run = make_settings("evaluate", profile=profile, rules=rules, options={
-            "camera": dict(sorted((camera or {}).items())), "ground_truth": str(gt) if gt else None,
-            "boundary_tolerance": boundary_tolerance})
-        parent, name = _split(manifest)
-        # Scoring workers write no file, so a cluster may score into a manifest at a URL.
-        with remote_output(parent) if isinstance(parent, str) else \
-                contextlib.nullcontext((parent, None)) as (folder, remote):
-            state, _, _ = _run_frames(cap, folder / name, run, ("score", rules, gt, boundary_tolerance, True), gt=gt,
-                                      overwrite=overwrite, resume=resume, fail_fast=fail_fast, progress=progress,
-                                      jobs=jobs, scheduler=scheduler, out=remote)
-        for frame in cap.frames:
-            record = state.frames[frame.frame_id]
-            if record["status"] == "done":
-                results.append(_result_from_doc(frame.frame_id, record["result"], names))
-            else:
-                failed.append((frame.frame_id, record["error"]))
+
+    def shown(text: str) -> str:
+        # Label images at a URL are read from their local copies; messages name the URL.
+        return text.replace(str(gt), gt_url.rstrip("/")) if gt_url is not None and gt is not None else text
+
+    try:
+        if manifest is None:
+            job: tuple[Any, ...] = ("score", rules, gt, boundary_tolerance)
+            for frame_id, result, error in map_frames(cap, job, resolve_jobs(jobs, cap), scheduler=scheduler):
+                if result is not None:
+                    results.append(result)
+                else:
+                    if fail_fast:
+                        raise error
+                    log.warning("frame %s failed: %s", frame_id, error)
+                    failed.append((frame_id, shown(str(error))))
+                if progress:
+                    progress(frame_id)
+        else:
+            run = make_settings("evaluate", profile=profile, rules=rules, options={
+                "camera": dict(sorted((camera or {}).items())), "ground_truth": gt_url or (str(gt) if gt else None),
+                "boundary_tolerance": boundary_tolerance})
+            parent, name = _split(manifest)
+            # Scoring workers write no file, so a cluster may score into a manifest at a URL.
+            with remote_output(parent) if isinstance(parent, str) else \
+                    contextlib.nullcontext((parent, None)) as (folder, remote):
+                state, _, _ = _run_frames(cap, folder / name, run, ("score", rules, gt, boundary_tolerance, True),
+                                          gt=gt, overwrite=overwrite, resume=resume, fail_fast=fail_fast,
+                                          progress=progress, jobs=jobs, scheduler=scheduler, out=remote)
+            for frame in cap.frames:
+                record = state.frames[frame.frame_id]
+                if record["status"] == "done":
+                    results.append(_result_from_doc(frame.frame_id, record["result"], names))
+                else:
+                    failed.append((frame.frame_id, shown(record["error"])))
+    except GbufError as err:
+        text = shown(str(err))
+        if text == str(err):
+            raise
+        try:
+            renamed = type(err)(text)
+        except TypeError:
+            raise err from None
+        raise renamed from err
     scored = tuple(i + 1 for i, c in enumerate(rules.classes) if not c.ignore_in_eval)
     return Report(
         frames=tuple(results), class_names=names, class_ids=(0, *(c.id for c in rules.classes)),
         scored=scored,
         profile={"id": profile.id, "digest": profile.digest, "options": dict(profile.selected)},
         rules={"id": rules.id, "digest": rules.digest, "path": rules.path, "scored": list(scored)},
-        inputs={"capture": str(path), "ground_truth": str(gt) if gt else
+        inputs={"capture": str(path), "ground_truth": gt_url or str(gt) if gt else
                 f"channel {rules.ground_truth.channel}" if rules.ground_truth else None},
         failed=tuple(failed),
     )

@@ -98,8 +98,8 @@ class LocalPath(PathOrUrl):
             folder = None
         if folder is None:
             self.fail(f"{got}: {self._what} must be a local path (or a file:// URL); URLs are supported for "
-                      "the capture of decode, segment, evaluate, export and inspect, and for the --output of "
-                      "decode, segment and evaluate", param, ctx)
+                      "the capture of decode, segment, evaluate, export and inspect, for the --output of "
+                      "decode, segment and evaluate, and for evaluate's --gt-dir", param, ctx)
         return self._path.convert(str(folder), param, ctx)  # type: ignore[no-any-return]
 
 
@@ -128,6 +128,10 @@ junit_option = click.option("--junit", type=LocalPath("the JUnit file", dir_okay
 
 gt_dir_option = click.option("--gt-dir", type=LocalPath("the ground-truth folder", file_okay=False),
                              help="Folder of label images <frame>.png holding class ids; overrides [ground_truth].")
+url_gt_dir_option = click.option(
+    "--gt-dir", type=PathOrUrl(), metavar="PATH_OR_URL",
+    help="Folder (or fsspec URL) of label images <frame>.png holding class ids; overrides [ground_truth]. "
+         "A URL's label images are copied into gbuftools' cache (GBUFTOOLS_CACHE_DIR), new or changed ones only.")
 
 def exit_for_failed_frames(ctx: click.Context, failed: list[tuple[str, str]], total: int, done: str) -> None:
     """Exit 5 (FRAMES_FAILED) naming how many frames were skipped, after the run wrote the rest."""

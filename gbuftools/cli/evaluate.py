@@ -18,7 +18,6 @@ from gbuftools.cli._options import (
     exit_on_signal,
     fail_fast_option,
     gate_values,
-    gt_dir_option,
     jobs_option,
     json_option,
     junit_option,
@@ -30,6 +29,7 @@ from gbuftools.cli._options import (
     rules_option,
     scheduler_option,
     url_capture_argument,
+    url_gt_dir_option,
 )
 from gbuftools.cli._progress import frame_bar, frames_in
 from gbuftools.metrics import DEFAULT_BOUNDARY_TOLERANCE
@@ -44,7 +44,7 @@ log = logging.getLogger("gbuftools")
 @profile_option()
 @rules_option
 @camera_option
-@gt_dir_option
+@url_gt_dir_option
 @json_option
 @click.option("-o", "--output", type=PathOrUrl(dir_okay=False),
               help="Also write the JSON report to this file (or fsspec URL), and record each frame's result in "
@@ -68,7 +68,7 @@ log = logging.getLogger("gbuftools")
 @resume_option
 @click.pass_context
 def command(ctx: click.Context, capture: Path | str, profile: str, options: tuple[str, ...], rules_path: Path,
-            camera: tuple[str, ...], gt_dir: Path | None, as_json: bool, output: Path | str | None,
+            camera: tuple[str, ...], gt_dir: Path | str | None, as_json: bool, output: Path | str | None,
             html_path: Path | None, worst: int, fail_under_: tuple[str, ...], boundary_tolerance: int,
             junit: Path | None, fail_fast: bool, jobs: int | None, scheduler: str | None, overwrite: bool,
             resume: bool) -> None:

@@ -29,7 +29,7 @@ from gbuftools.export.preview import (
     stride_for,
 )
 from gbuftools.io import write_bytes_atomic
-from gbuftools.pipeline import open_capture, rules_channels, score_frame
+from gbuftools.pipeline import ground_truth_folder, open_capture, rules_channels, score_frame
 from gbuftools.profiles import Profile
 from gbuftools.report import Report
 from gbuftools.rules import RuleSet
@@ -85,7 +85,7 @@ def worst_thumbnails(report: Report, capture: str | Path, *, profile: Profile, r
     if report.rules.get("digest") != rules.digest or report.profile.get("digest") != profile.digest:
         raise RulesError(f"{rules.path}: the rules or profile differ from those the report was made with "
                          f"(report: rules {report.rules.get('digest')}, profile {report.profile.get('digest')})")
-    gt = Path(gt_dir) if gt_dir is not None else None
+    gt = ground_truth_folder(gt_dir)
     cap = open_capture(capture, profile, channels=[*rules_channels(rules, gt_dir=gt), *(
         ["base_color"] if "base_color" in profile.decodable else [])], camera=camera)
     by_id = {f.frame_id: f for f in cap.frames}

@@ -28,6 +28,7 @@ sees the old file or the whole new one, never part of one:
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import posixpath
 import re
@@ -178,18 +179,20 @@ def _facts(info: Mapping[str, Any]) -> dict[str, Any]:
     return {"size": int(info.get("size") or 0), "version": _version(info)}
 
 
-def list_capture_facts(url: str, *, storage_options: Mapping[str, Any] | None = None) -> dict[str, dict[str, Any]]:
+def list_capture_facts(url: str, *, storage_options: Mapping[str, Any] | None = None,
+                       what: str = "capture folder") -> dict[str, dict[str, Any]]:
     """The files :func:`list_capture` lists, each with its size and version token (as
     :meth:`RemoteCapture.stat`), from the same listing: an object store's listing carries its
     ETag or modification time, so a manifest can record and a resume can check every input
-    without a request per file. For a local folder the version is its mtime_ns."""
+    without a request per file. For a local folder the version is its mtime_ns. ``what`` names
+    the folder in messages."""
     fs, root = open_fs(url, storage_options=storage_options)
     if _is_local(fs):
         from gbuftools.io.capture import _listing
 
         folder = Path(root)
         if not folder.is_dir():
-            raise CaptureError(f"{url}: capture folder not found" if not folder.exists() else f"{url}: not a folder")
+            raise CaptureError(f"{url}: {what} not found" if not folder.exists() else f"{url}: not a folder")
         out = {}
         for rel in sorted(_listing(folder)):
             try:
@@ -203,12 +206,12 @@ def list_capture_facts(url: str, *, storage_options: Mapping[str, Any] | None = 
     fs.invalidate_cache(root)
     try:
         if not fs.isdir(root):
-            raise CaptureError(f"{url}: capture folder not found" if not fs.exists(root) else f"{url}: not a folder")
+            raise CaptureError(f"{url}: {what} not found" if not fs.exists(root) else f"{url}: not a folder")
         top = _entries(fs, root)
     except GbufError:
         raise
     except Exception as err:
-        raise CaptureError(f"{url}: cannot list capture folder: {_reason(err)}") from err
+        raise CaptureError(f"{url}: cannot list {what}: {_reason(err)}") from err
     found = {name: _facts(info) for name, kind, info in top if kind == "file" and not name.startswith(".")}
     folders = [name for name, kind, _ in top if kind == "directory" and not name.startswith(".")]
 
@@ -590,3 +593,69 @@ class RemoteOutput:
             raise OutputError(f"{self.url}: cannot remove the temporary files of an interrupted run: "
                               f"{_reason(err)}") from err
         return removed
+
+
+_MIRROR_RECORD = ".gbuf-mirror.json"
+
+
+def cache_root() -> Path:
+    """Where gbuftools keeps local copies it reuses between runs: ``GBUFTOOLS_CACHE_DIR``, else
+    ``$XDG_CACHE_HOME/gbuftools``, else ``~/.cache/gbuftools``."""
+    if os.environ.get("GBUFTOOLS_CACHE_DIR"):
+        return Path(os.environ["GBUFTOOLS_CACHE_DIR"])
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "gbuftools"
+
+
+def mirror_folder(url: str, suffixes: tuple[str, ...], *, storage_options: Mapping[str, Any] | None = None,
+                  cache: Path | None = None) -> Path:
+    """A local folder holding the files directly in the folder at ``url`` whose names end in one of
+    ``suffixes`` (label images), and nothing else: ``<cache>/folders/<hash of the URL>``.
+
+    Each call lists the URL once and downloads only the files whose size or version token differ
+    from the last call's (all of them the first time, or when the store gives no version), each to
+    a temporary name then renamed; files gone from the URL are removed. A file kept keeps its
+    mtime, so a run manifest that recorded it finds it unchanged, and the folder's path is the
+    same on every call, so a resumed run keys its files as the first did."""
+    fs, root = open_fs(url, storage_options=storage_options)
+    found = list_capture_facts(url, storage_options=storage_options, what="ground-truth folder")
+    listed = {rel: facts for rel, facts in found.items() if "/" not in rel and rel.lower().endswith(suffixes)}
+    digest = hasher()
+    digest.update(url.rstrip("/").encode())
+    dest = (cache or cache_root()) / "folders" / digest.hexdigest()[:32]
+    record_path = dest / _MIRROR_RECORD
+    try:
+        dest.mkdir(parents=True, exist_ok=True)
+        try:
+            record = json.loads(record_path.read_text(encoding="utf-8"))
+        except (FileNotFoundError, ValueError):
+            record = {}
+        for rel, facts in listed.items():
+            local = dest / rel
+            if facts["version"] is not None and record.get(rel) == facts and local.is_file():
+                continue
+            part = dest / f".{rel}.{secrets.token_hex(4)}.part"
+            try:
+                fs.get_file(_join(root, rel), str(part))
+                part.replace(local)
+            except OSError as err:
+                part.unlink(missing_ok=True)
+                if isinstance(err, FileNotFoundError):
+                    raise CaptureError(f"{_where(url, rel)}: file not found (it went while being copied)") from err
+                raise
+            except Exception as err:
+                part.unlink(missing_ok=True)
+                raise CaptureError(f"{_where(url, rel)}: cannot download: {_reason(err)}") from err
+            record[rel] = facts
+        for rel in [r for r in record if r not in listed]:
+            (dest / rel).unlink(missing_ok=True)
+            del record[rel]
+        part = dest / f".{_MIRROR_RECORD}.{secrets.token_hex(4)}.part"
+        part.write_text(json.dumps(record, sort_keys=True), encoding="utf-8")
+        part.replace(record_path)
+    except CaptureError:
+        raise
+    except OSError as err:
+        raise CaptureError(f"{url}: cannot keep its local copy in {dest}: {err.strerror or err} "
+                           "(set GBUFTOOLS_CACHE_DIR to another folder)") from err
+    return dest

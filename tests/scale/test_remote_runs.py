@@ -15,16 +15,19 @@ from pathlib import Path
 from typing import Any
 
 import fsspec
+import numpy as np
 import pytest
 from click.testing import CliRunner
 from fsspec.implementations.memory import MemoryFileSystem
 
 from gbuftools.cli import cli
 from gbuftools.errors import CaptureError
+from gbuftools.io import write_image
 from gbuftools.manifest import MANIFEST, Interrupted
 from gbuftools.pipeline import decode_dir, evaluate_dir, segment_dir
 from gbuftools.profiles import load_profile
 from gbuftools.rules import load_rules
+from gbuftools.sample_dumps import DUMPS, write_truth_labels
 from tests.remote_support import upload_tree
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -314,3 +317,46 @@ def test_a_full_local_disk_for_frame_copies_ends_the_run_naming_it(tmp_path: Pat
     assert f"{url}/frame0000/" in result.stderr and "is full: free space there or set TMPDIR" in result.stderr
     manifest = json.loads((tmp_path / "out" / MANIFEST).read_text())
     assert manifest["frames"] == [] and not manifest["complete"]
+
+
+def test_label_images_at_a_url_score_as_their_local_copy_and_resume(tmp_path: Path, memory: str,
+                                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("GBUFTOOLS_CACHE_DIR", str(tmp_path / "cache"))
+    rules = load_rules(RULES)
+    gt = write_truth_labels(DUMPS["unreal-gbuffer"], rules, tmp_path / "gt")
+    # One frame's truth disagrees with the stencil, so the label images are what is scored.
+    write_image(gt / "frame0012.png", np.zeros((180, 320), np.uint16))
+    upload_tree(gt, f"{memory}/gt")
+    local = invoke("evaluate", str(GBUFFER), *PROFILE, "-r", str(RULES), "--gt-dir", str(gt), "--json")
+    remote = invoke("-v", "evaluate", str(GBUFFER), *PROFILE, "-r", str(RULES), "--gt-dir", f"{memory}/gt",
+                    "--json", "--jobs", "2", "-o", str(tmp_path / "r.json"))
+    assert local.exit_code == 0 and remote.exit_code == 0, remote.stderr
+    want, got = json.loads(local.stdout), json.loads(remote.stdout)
+    assert got["inputs"]["ground_truth"] == f"{memory}/gt"
+    assert comparable(got) | {"inputs": None} == comparable(want) | {"inputs": None}
+    assert got["frames"][1]["pixel_accuracy"] < 1 and got["frames"][0]["pixel_accuracy"] > 0.9
+    copies = sorted(p.name for p in (tmp_path / "cache").rglob("*.png"))
+    assert copies == ["frame0000.png", "frame0012.png", "frame0024.png"]
+    stamps = {p.name: p.stat().st_mtime_ns for p in (tmp_path / "cache").rglob("*.png")}
+    # A label image changed at the URL: the resume downloads and rescores that frame only.
+    fs, root = fsspec.core.url_to_fs(f"{memory}/gt")
+    fs.pipe_file(f"{root}/frame0012.png", (gt / "frame0000.png").read_bytes())
+    resumed = invoke("-v", "evaluate", str(GBUFFER), *PROFILE, "-r", str(RULES), "--gt-dir", f"{memory}/gt",
+                     "--json", "--jobs", "1", "-o", str(tmp_path / "r.json"), "--resume")
+    assert resumed.exit_code == 0, resumed.stderr
+    assert "resume: 2 of 3 frame(s) are done and unchanged" in resumed.stderr
+    after = {p.name: p.stat().st_mtime_ns for p in (tmp_path / "cache").rglob("*.png")}
+    assert after["frame0000.png"] == stamps["frame0000.png"] and after["frame0012.png"] != stamps["frame0012.png"]
+    assert json.loads(resumed.stdout)["frames"][1]["confusion"] != got["frames"][1]["confusion"]
+    # A label image gone from the URL fails its frame, named by its URL, never by the local copy.
+    fs.rm_file(f"{root}/frame0024.png")
+    missing = invoke("evaluate", str(GBUFFER), *PROFILE, "-r", str(RULES), "--gt-dir", f"{memory}/gt", "--json")
+    assert missing.exit_code == 5
+    error = json.loads(missing.stdout)["failed_frames"][0]["error"]
+    assert error.startswith(f"{memory}/gt: no label image for frame frame0024") and "cache" not in error
+    assert not list((tmp_path / "cache").rglob("frame0024.png"))
+    nowhere = invoke("evaluate", str(GBUFFER), *PROFILE, "-r", str(RULES), "--gt-dir", f"{memory}/none")
+    assert nowhere.exit_code == 3 and f"{memory}/none: ground-truth folder not found" in nowhere.stderr
+    cluster = invoke("evaluate", str(GBUFFER), *PROFILE, "-r", str(RULES), "--gt-dir", f"{memory}/gt",
+                     "--scheduler", "tcp://127.0.0.1:1")
+    assert cluster.exit_code == 3 and "label images at a URL are copied to this machine" in cluster.stderr
