@@ -48,7 +48,7 @@ from gbuftools.errors import (
     RulesError,
 )
 from gbuftools.frame import Frame
-from gbuftools.io import read_label_image, read_raw, write_bytes_atomic, write_exr, write_image
+from gbuftools.io import RawTarget, read_label_image, read_raw, write_bytes_atomic, write_exr, write_image
 from gbuftools.io.capture import FrameFiles, camera_for, find_frames
 from gbuftools.manifest import (
     MANIFEST,
@@ -105,8 +105,10 @@ class Capture:
     requested: bool = True
     remote: RemoteCapture | None = None
     extras: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
-    # Set on the local stand-in of a URL capture's frame (see local()): the URL its copies came from.
+    # Set on the local stand-in of a URL capture's frame (see local()): the URL its copies came
+    # from, and how to fetch one more file of it (a Cryptomatte sidecar manifest) beside them.
     source: str | None = None
+    fetch_more: Callable[[str], Path] | None = field(default=None, compare=False, repr=False)
 
     @property
     def where(self) -> str:
@@ -157,8 +159,26 @@ class Capture:
         if every_file:
             names = list(dict.fromkeys([*(p.as_posix() for p in frame.files.values()), *names]))
         with self.remote.fetch(names) as got:
-            yield (dataclasses.replace(self, path=got.root, remote=None, extras={}, source=self.remote.url),
-                   got.frame(frame))
+            yield (dataclasses.replace(self, path=got.root, remote=None, extras={}, source=self.remote.url,
+                                       fetch_more=got.more), got.frame(frame))
+
+    def _fetch_sidecars(self, raw: Mapping[str, RawTarget]) -> None:
+        """Fetch the Cryptomatte sidecar manifests the headers of a URL frame's copies name
+        (``cryptomatte/<key>/manif_file``, relative to the image), which the listing cannot tell
+        apart from other files. One missing at the URL is left for decoding to report, if the
+        frame's names are needed at all; one outside the capture is never fetched."""
+        assert self.fetch_more is not None
+        root = os.path.normpath(self.path)
+        for target in raw.values():
+            for key, value in target.attributes.items():
+                if not (key.startswith("cryptomatte/") and key.endswith("/manif_file") and value) or \
+                        Path(value).is_absolute():
+                    continue
+                rel = os.path.relpath(os.path.normpath(target.path.parent / value), root)
+                if rel.startswith(".."):
+                    continue
+                with contextlib.suppress(CaptureError):
+                    self.fetch_more(Path(rel).as_posix())
 
     def read(self, frame: FrameFiles, timing: dict[str, float] | None = None) -> Frame:
         """Read and decode one frame; stage times go into ``timing`` when given (for a URL
@@ -173,6 +193,8 @@ class Capture:
         t0 = time.perf_counter()
         channels, targets = self._plan(frame)
         raw = read_frame_targets(self.profile, frame, targets)
+        if self.fetch_more is not None:
+            self._fetch_sidecars(raw)
         camera, _ = camera_for(self.path, frame, dict(self.camera), required=self.profile.camera_required)
         for target in raw.values():
             if target.lossy:
@@ -979,7 +1001,9 @@ def _remote_frame_unchanged(cap: Capture, frame: FrameFiles, recorded: Mapping[s
                             gt: Path | None) -> dict[str, dict[str, Any]] | None:
     """inputs_unchanged for a URL capture's frame: its files by the listing's versions, its label image locally."""
     in_store = {k: v for k, v in recorded.items() if "version" in v}
-    now = _remote_inputs_unchanged(in_store, cap.input_names(frame, image=False), listed)
+    # The files a frame's read needs, and those its decode fetched besides (sidecar manifests).
+    names = list(dict.fromkeys([*cap.input_names(frame, image=False), *in_store]))
+    now = _remote_inputs_unchanged(in_store, names, listed)
     labels = []
     if gt is not None:
         with contextlib.suppress(CaptureError):

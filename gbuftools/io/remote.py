@@ -35,7 +35,7 @@ import re
 import secrets
 import shutil
 import tempfile
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path, PurePosixPath
 from typing import Any
@@ -256,8 +256,19 @@ class Fetched:
     url: str
     root: Path
     paths: dict[str, Path]
+    # Downloads one more file of the capture into ``root`` (see :meth:`more`).
+    get: Callable[[str], Path] | None = None
 
     def __getitem__(self, rel: str) -> Path:
+        return self.paths[rel]
+
+    def more(self, rel: str) -> Path:
+        """Fetch another file of the capture (``rel`` as listed) into ``root``, once: a file that
+        a fetched one names, as a Cryptomatte header names its sidecar manifest."""
+        if rel not in self.paths:
+            if self.get is None:
+                raise CaptureError(f"{_where(self.url, rel)}: cannot be fetched outside its frame's block")
+            self.paths[rel] = self.get(rel)
         return self.paths[rel]
 
     def frame(self, frame: FrameFiles) -> FrameFiles:
@@ -362,6 +373,9 @@ class RemoteCapture:
                     raise CaptureError(f"{self.where(rel)}: cannot download: {_reason(err)}") from err
                 return local
 
+            def _check_and_get(rel: str) -> Path:
+                return get(_check_rel(self.url, rel, CaptureError))
+
             if len(names) > 1:
                 import concurrent.futures
 
@@ -370,7 +384,7 @@ class RemoteCapture:
                     paths = dict(zip(names, pool.map(get, names), strict=True))
             else:
                 paths = {rel: get(rel) for rel in names}
-            fetched = Fetched(self.url, tmp, paths)
+            fetched = Fetched(self.url, tmp, paths, _check_and_get)
             try:
                 yield fetched
             except GbufError as err:
