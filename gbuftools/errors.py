@@ -69,3 +69,15 @@ class ExportError(GbufError, ValueError):
 
 class GateError(GbufError, ValueError):
     """A regression gate cannot be evaluated: an unknown metric or class, or a file that is not a report."""
+
+
+def reworded(err: GbufError, text: str) -> GbufError:
+    """``err`` as a new error of its own class saying ``text`` (a message naming a URL rather than
+    the local copy it was raised on), or ``err`` itself when ``text`` is its message or its class
+    cannot be built from a message alone."""
+    if text == str(err):
+        return err
+    try:
+        return type(err)(text)
+    except TypeError:
+        return err

@@ -46,6 +46,7 @@ from gbuftools.errors import (
     OutputError,
     OutputExistsError,
     RulesError,
+    reworded,
 )
 from gbuftools.frame import Frame
 from gbuftools.io import RawTarget, read_label_image, read_raw, write_bytes_atomic, write_exr, write_image
@@ -497,13 +498,9 @@ def evaluate_dir(path: str | Path, *, profile: Profile | str, rules: RuleSet, gt
                 else:
                     failed.append((frame.frame_id, shown(record["error"])))
     except GbufError as err:
-        text = shown(str(err))
-        if text == str(err):
+        renamed = reworded(err, shown(str(err)))
+        if renamed is err:
             raise
-        try:
-            renamed = type(err)(text)
-        except TypeError:
-            raise err from None
         raise renamed from err
     scored = tuple(i + 1 for i, c in enumerate(rules.classes) if not c.ignore_in_eval)
     return Report(

@@ -99,7 +99,7 @@ class LocalPath(PathOrUrl):
         if folder is None:
             self.fail(f"{got}: {self._what} must be a local path (or a file:// URL); URLs are supported for "
                       "the capture of decode, segment, evaluate, export and inspect, for the --output of "
-                      "decode, segment and evaluate, and for evaluate's --gt-dir", param, ctx)
+                      "decode, segment, evaluate and export, and for evaluate's --gt-dir", param, ctx)
         return self._path.convert(str(folder), param, ctx)  # type: ignore[no-any-return]
 
 

@@ -8,7 +8,7 @@ from pathlib import Path
 import click
 
 from gbuftools.cli._options import (
-    LocalPath,
+    PathOrUrl,
     camera_option,
     camera_values,
     exit_for_failed_frames,
@@ -45,8 +45,10 @@ def _formats(ctx: click.Context, param: click.Parameter, value: str) -> tuple[st
 @camera_option
 @click.option("-f", "--format", "formats", required=True, callback=_formats, metavar="FORMAT[,FORMAT...]",
               help=f"Formats to write: {', '.join(FORMAT_NAMES)}.")
-@click.option("-o", "--output", required=True, type=LocalPath("the export folder", file_okay=False),
-              help="Export folder (images/, one folder or file per format, classes.json, export.json).")
+@click.option("-o", "--output", required=True, type=PathOrUrl(file_okay=False),
+              help="Export folder or fsspec URL (images/, one folder or file per format, classes.json, "
+                   "export.json). An export to a URL is staged whole on local disk (TMPDIR must hold it) "
+                   "and uploaded when the run ends, export.json last; not with --scheduler.")
 @overwrite_option
 @click.option("--resume", is_flag=True,
               help="Keep frames an earlier export of the same settings finished; redo the rest.")
@@ -63,7 +65,7 @@ def _formats(ctx: click.Context, param: click.Parameter, value: str) -> tuple[st
 @scheduler_option
 @click.pass_context
 def command(ctx: click.Context, capture: Path | str, profile: str, options: tuple[str, ...], rules_path: Path,
-            camera: tuple[str, ...], formats: tuple[str, ...], output: Path, overwrite: bool, resume: bool,
+            camera: tuple[str, ...], formats: tuple[str, ...], output: Path | str, overwrite: bool, resume: bool,
             instances: str, stuff: str, polygon_tolerance: float, fail_fast: bool, jobs: int | None,
             scheduler: str | None) -> None:
     """Label every frame and write it in training-dataset formats, each read back in the tests."""

@@ -41,7 +41,7 @@ from pathlib import Path, PurePosixPath
 from typing import Any
 
 from gbuftools._hash import HASH, hasher
-from gbuftools.errors import CaptureError, GbufError, OutputError
+from gbuftools.errors import CaptureError, GbufError, OutputError, reworded
 from gbuftools.io.capture import FrameFiles
 
 # A scheme of two or more letters (a Windows drive letter is one), optionally chained
@@ -282,13 +282,7 @@ class Fetched:
 
 
 def _renamed(err: GbufError, fetched: Fetched) -> GbufError:
-    text = fetched.message(str(err))
-    if text == str(err):
-        return err
-    try:
-        return type(err)(text)
-    except TypeError:
-        return err
+    return reworded(err, fetched.message(str(err)))
 
 
 @dataclass(frozen=True, slots=True)

@@ -22,7 +22,7 @@ from fsspec.implementations.memory import MemoryFileSystem
 
 from gbuftools.cli import cli
 from gbuftools.errors import CaptureError
-from gbuftools.io import write_image
+from gbuftools.io import read_image_file, write_exr, write_image
 from gbuftools.manifest import MANIFEST, Interrupted
 from gbuftools.pipeline import decode_dir, evaluate_dir, segment_dir
 from gbuftools.profiles import load_profile
@@ -239,7 +239,8 @@ def test_bad_urls_exit_3_naming_the_url(tmp_path: Path, memory: str, monkeypatch
         scheduled.stderr
     # Options that take local paths only refuse a URL rather than make a folder named "memory:".
     for args in (["evaluate", f"{memory}/cap", *PROFILE, "-r", str(RULES), "--html", f"{memory}/r.html"],
-                 ["export", f"{memory}/cap", *PROFILE, "-r", str(RULES), "-f", "ids", "-o", f"{memory}/ds"]):
+                 ["preview", str(GBUFFER), *PROFILE, "-r", str(RULES), "--gt-dir", f"{memory}/gt",
+                  "-o", str(tmp_path / "sheet.png")]):
         refused = invoke(*args)
         assert refused.exit_code == 2 and f"{memory}/" in refused.stderr and "must be a local path" in refused.stderr
     assert not Path("memory:").exists()
@@ -360,3 +361,50 @@ def test_label_images_at_a_url_score_as_their_local_copy_and_resume(tmp_path: Pa
     cluster = invoke("evaluate", str(GBUFFER), *PROFILE, "-r", str(RULES), "--gt-dir", f"{memory}/gt",
                      "--scheduler", "tcp://127.0.0.1:1")
     assert cluster.exit_code == 3 and "label images at a URL are copied to this machine" in cluster.stderr
+
+
+def sidecar_capture(folder: Path) -> Path:
+    """The Blender sample dump with every Cryptomatte manifest moved from the header into a
+    sidecar file (``manif_file``), one per frame and layer in a ``manifests/`` folder."""
+    folder.mkdir()
+    for exr in sorted((ROOT / "sample_dumps" / "blender").glob("*.exr")):
+        image = read_image_file(exr)
+        attrs = dict(image.attributes)
+        for key in [k for k in attrs if k.endswith("/manifest")]:
+            side = f"manifests/{exr.stem}_{key.split('/')[1]}.json"
+            (folder / side).parent.mkdir(exist_ok=True)
+            (folder / side).write_text(attrs.pop(key), encoding="utf-8")
+            attrs[key.replace("/manifest", "/manif_file")] = side
+        write_exr(folder / exr.name, dict(image.channels), attrs)
+    return folder
+
+
+def test_cryptomatte_sidecars_of_a_url_capture_are_fetched_recorded_and_checked(tmp_path: Path,
+                                                                                memory: str) -> None:
+    local = sidecar_capture(tmp_path / "cap")
+    upload_tree(local, f"{memory}/cap")
+    prof, rules = load_profile("blender"), load_rules(ROOT / "examples" / "rules" / "blender_names.toml")
+    want = evaluate_dir(local, profile=prof, rules=rules)
+    got = evaluate_dir(f"{memory}/cap", profile=prof, rules=rules, manifest=tmp_path / "r.gbuf-manifest.json")
+    assert not got.failed and [f.confusion.counts.tolist() for f in got.frames] == \
+        [f.confusion.counts.tolist() for f in want.frames]
+    recorded = json.loads((tmp_path / "r.gbuf-manifest.json").read_text())["frames"]
+    assert all(f"manifests/{f['frame']}_542cafa.json" in f["inputs"] for f in recorded)
+    again = evaluate_dir(f"{memory}/cap", profile=prof, rules=rules, manifest=tmp_path / "r.gbuf-manifest.json",
+                         resume=True)
+    assert [f.timing for f in again.frames] == [f.timing for f in got.frames]
+    # A sidecar changed at the URL (the crate's and the sphere's ids swapped) redoes its frame only.
+    fs, root = fsspec.core.url_to_fs(f"{memory}/cap")
+    side = f"{root}/manifests/frame0012_542cafa.json"
+    names = json.loads(fs.cat_file(side))
+    names["crate"], names["metal_sphere"] = names["metal_sphere"], names["crate"]
+    fs.pipe_file(side, json.dumps(names).encode())
+    redone = evaluate_dir(f"{memory}/cap", profile=prof, rules=rules, manifest=tmp_path / "r.gbuf-manifest.json",
+                          resume=True)
+    assert [f.timing for f in redone.frames[::2]] == [got.frames[0].timing, got.frames[2].timing]
+    assert redone.frames[1].timing != got.frames[1].timing
+    assert not np.array_equal(redone.frames[1].confusion.counts, got.frames[1].confusion.counts)
+    fs.rm_file(f"{root}/manifests/frame0024_542cafa.json")
+    gone = evaluate_dir(f"{memory}/cap", profile=prof, rules=rules)
+    (_, error), = [e for e in gone.failed if e[0] == "frame0024"]
+    assert f"{memory}/cap/manifests/frame0024_542cafa.json" in error and "gbuf-fetch" not in error

@@ -1,0 +1,245 @@
+"""``gbuf export --output URL``: an export at an fsspec URL equals a folder export, byte for byte, and
+keeps the export's contract there (refusal, overwrite, resume, all-or-nothing, export.json last).
+
+Real file systems only: fsspec's process-wide memory file system, and its ``dir`` file system over a
+local folder (configured through fsspec's own configuration, as a user would), which gbuftools
+treats as a remote store (uploads to a temporary name, then a rename). Faults are injected at the
+store (a file system whose uploads fail) or as an OSError(ENOSPC) of the local staging disk.
+"""
+
+from __future__ import annotations
+
+import errno
+import json
+import re
+import shutil
+from pathlib import Path
+from typing import Any
+
+import fsspec
+import pytest
+from click.testing import CliRunner
+from fsspec.implementations.memory import MemoryFileSystem
+
+import gbuftools as gb
+from gbuftools.cli import cli
+from gbuftools.errors import CaptureError, OutputError, OutputExistsError
+from gbuftools.export import export_dir
+from gbuftools.export.run import ExportResult
+from tests.conftest import EXAMPLE_RULES, SAMPLE_DUMPS
+
+CAPTURE = SAMPLE_DUMPS / "unreal-gbuffer"
+RULES = EXAMPLE_RULES / "sample_scene.toml"
+FRAMES = ("frame0000", "frame0012", "frame0024")
+
+
+def run(capture: Path, out: Path | str, formats: str = "ids,coco", **kw: Any) -> ExportResult:
+    return export_dir(capture, out, profile=gb.load_profile("unreal-gbuffer"), rules=gb.load_rules(RULES),
+                      formats=formats, **{"jobs": 1, **kw})
+
+
+def folder_files(folder: Path) -> dict[str, bytes]:
+    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def url_files(url: str) -> dict[str, bytes]:
+    """Every file under the URL, hidden ones included (a temporary upload left behind would show)."""
+    fs, root = fsspec.core.url_to_fs(url)
+    if not fs.exists(root):
+        return {}
+    return {str(p)[len(root) + 1:]: fs.cat_file(p) for p in sorted(fs.find(root))}
+
+
+def put(url: str, rel: str, data: bytes) -> None:
+    fs, root = fsspec.core.url_to_fs(url)
+    fs.pipe_file(f"{root}/{rel}", data)
+
+
+@pytest.fixture
+def store(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """The local folder behind ``dir://`` URLs for this test."""
+    folder = tmp_path / "store"
+    folder.mkdir()
+    monkeypatch.setitem(fsspec.config.conf, "dir", {"path": str(folder), "target_protocol": "file"})
+    return folder
+
+
+@pytest.mark.parametrize("kind", ["memory", "dir"])
+def test_an_export_at_a_url_is_byte_identical_to_a_folder_export(kind: str, tmp_path: Path, memory: str,
+                                                                 store: Path) -> None:
+    url = f"{memory}/ds" if kind == "memory" else "dir://ds"
+    local = run(CAPTURE, tmp_path / "local", "ids,coco,voc")
+    # With dir://, two worker processes stage into the local staging folder as into a folder's (the
+    # parent uploads, so a memory:// output would do as well; a memory:// capture would not).
+    remote = run(CAPTURE, url, "ids,coco,voc", jobs=1 if kind == "memory" else 2)
+    want, got = folder_files(tmp_path / "local"), url_files(url)
+    # export.json names the capture, not the output, so it is byte-identical too; voc's files are two
+    # folders deep; no temporary upload or staging folder is left at the URL.
+    assert got == want and "export.json" in got and "voc/SegmentationClass/frame0012.png" in got
+    assert remote.out == url and remote.redone == FRAMES
+    assert [p.as_posix() for p in remote.files] == sorted(p.relative_to(tmp_path / "local").as_posix()
+                                                          for p in local.files)
+    if kind == "dir":
+        assert folder_files(store / "ds") == want
+
+
+def test_an_existing_export_at_a_url_is_refused_and_overwrite_replaces_it(memory: str) -> None:
+    url = f"{memory}/ds"
+    run(CAPTURE, url)
+    first = url_files(url)
+    with pytest.raises(OutputExistsError, match=rf"^{re.escape(url)}: holds an export already \(export.json\); "
+                                                r"pass --overwrite .* or --resume"):
+        run(CAPTURE, url)
+    assert url_files(url) == first
+    # An edited file is replaced whole by --overwrite; every file is again the first export's.
+    put(url, "ids/frame0012.png", b"edited")
+    replaced = run(CAPTURE, url, overwrite=True)
+    assert replaced.redone == FRAMES and url_files(url) == first
+    # Files of some other export (no export.json) are refused too, naming one of them.
+    other = f"{memory}/other"
+    put(other, "ids/frame0000.png", b"someone else's")
+    with pytest.raises(OutputExistsError, match=rf"^{re.escape(other)}: 1 output file\(s\) exist already "
+                                                r"\(e.g. ids/frame0000.png\); pass --overwrite"):
+        run(CAPTURE, other)
+    assert url_files(other) == {"ids/frame0000.png": b"someone else's"}
+    # An export.json that is not one is refused, naming it, and --overwrite replaces it.
+    put(other, "export.json", b"{not json")
+    with pytest.raises(OutputError,
+                       match=rf"^{re.escape(other)}/export\.json: cannot read the existing export's manifest"):
+        run(CAPTURE, other, resume=True)
+    run(CAPTURE, other, overwrite=True)
+    assert url_files(other) == first
+
+
+def test_resume_at_a_url_redoes_exactly_the_changed_frames_and_equals_a_fresh_export(tmp_path: Path,
+                                                                                    memory: str) -> None:
+    capture = tmp_path / "cap"
+    shutil.copytree(CAPTURE, capture)
+    url = f"{memory}/ds"
+    run(capture, url, "ids,coco,yolo-seg")
+    kept = run(capture, url, "ids,coco,yolo-seg", resume=True)
+    assert kept.kept == FRAMES and kept.redone == ()
+    # A changed input of frame0012 (another frame's G-buffer) and a damaged output of frame0024 at the
+    # URL, noticed by streaming it back and hashing it.
+    shutil.copy(capture / "frame0000" / "GBufferB.png", capture / "frame0012" / "GBufferB.png")
+    put(url, "labels/frame0024.txt", b"0 0 0 1 1 1 0\n")
+    again = run(capture, url, "ids,coco,yolo-seg", resume=True)
+    assert again.redone == ("frame0012", "frame0024") and again.kept == ("frame0000",)
+    fresh = tmp_path / "fresh"
+    run(capture, fresh, "ids,coco,yolo-seg")
+    assert url_files(url) == folder_files(fresh)
+    # A frame gone from the capture: its files, which the old export.json listed, leave the URL;
+    # a file no export listed stays.
+    put(url, "notes.txt", b"mine")
+    shutil.rmtree(capture / "frame0024")
+    dropped = run(capture, url, "ids,coco,yolo-seg", resume=True)
+    assert dropped.kept == ("frame0000", "frame0012") and dropped.redone == ()
+    shutil.rmtree(fresh)
+    run(capture, fresh, "ids,coco,yolo-seg")
+    assert url_files(url) == {**folder_files(fresh), "notes.txt": b"mine"}
+
+
+def test_a_failed_run_leaves_the_url_as_it_was(tmp_path: Path, memory: str,
+                                               monkeypatch: pytest.MonkeyPatch) -> None:
+    capture = tmp_path / "cap"
+    shutil.copytree(CAPTURE, capture)
+    url = f"{memory}/ds"
+    run(capture, url, "ids,voc,coco")
+    before = url_files(url)
+    # frame0000 now exports other files, so any of its files reaching the URL would show.
+    shutil.copy(capture / "frame0024" / "GBufferB.png", capture / "frame0000" / "GBufferB.png")
+    bad = capture / "frame0012" / "GBufferB.png"
+    good = bad.read_bytes()
+    bad.write_bytes(good[:200])
+    with pytest.raises(CaptureError, match=r"frame0012/GBufferB\.png"):
+        run(capture, url, "ids,voc,coco", overwrite=True, fail_fast=True)
+    assert url_files(url) == before
+    with pytest.raises(CaptureError):
+        run(capture, f"{memory}/new", "ids", fail_fast=True)
+    assert url_files(f"{memory}/new") == {}
+    # A full local disk while staging ends the run naming the URL (not the local staging folder).
+    bad.write_bytes(good)
+    import gbuftools.export.run as export_run
+
+    real = export_run.write_json
+
+    def full_at_export_json(path: Path, doc: Any) -> None:
+        if path.name == "export.json":
+            raise OSError(errno.ENOSPC, "No space left on device")
+        real(path, doc)
+
+    monkeypatch.setattr(export_run, "write_json", full_at_export_json)
+    with pytest.raises(OutputError) as caught:
+        run(capture, url, "ids,voc,coco", overwrite=True)
+    assert str(caught.value).startswith(f"{url}: cannot stage the export on local disk: No space left on device")
+    assert "gbuf-out-" not in str(caught.value) and "set TMPDIR" in str(caught.value)
+    assert url_files(url) == before
+
+
+class FailingUploads(MemoryFileSystem):
+    """fsspec's memory file system whose uploads of COCO's JSON fail, as a dropped connection would."""
+
+    protocol = ("gbuf-failput",)
+
+    @classmethod
+    def _strip_protocol(cls, path: Any) -> Any:
+        return super()._strip_protocol(str(path).removeprefix("gbuf-failput://"))
+
+    def put_file(self, lpath: str, rpath: str, *args: Any, **kwargs: Any) -> None:
+        if Path(lpath).name == "instances.json":
+            raise OSError(errno.ECONNRESET, "Connection reset by peer")
+        super().put_file(lpath, rpath, *args, **kwargs)
+
+
+def test_a_failed_upload_publishes_no_export_json(memory: str) -> None:
+    fsspec.register_implementation("gbuf-failput", FailingUploads, clobber=True)
+    url = f"{memory}/ds".replace("memory://", "gbuf-failput://")
+    with pytest.raises(OutputError,
+                       match=rf"^{re.escape(url)}/coco/instances\.json: cannot upload: Connection reset by peer$"):
+        run(CAPTURE, url)
+    # Whatever other files got there, export.json, which marks a complete export, did not, and no
+    # temporary upload is left.
+    left = url_files(f"{memory}/ds")
+    assert "export.json" not in left and not [n for n in left if "gbuf-upload" in n]
+
+
+def invoke(*args: str) -> Any:
+    return CliRunner().invoke(cli, ["-v", "export", *args])
+
+
+def test_cli_export_to_a_url_and_its_exit_codes(tmp_path: Path, memory: str) -> None:
+    base = [str(CAPTURE), "-p", "unreal-gbuffer", "-r", str(RULES), "-f", "ids,coco", "--jobs", "1"]
+    url = f"{memory}/ds"
+    ok = invoke(*base, "-o", url)
+    assert ok.exit_code == 0, ok.stderr
+    assert "exported 3 frame(s) (0 kept)" in ok.stderr and f"file(s) in {url}" in ok.stderr
+    local = invoke(*base, "-o", str(tmp_path / "local"))
+    assert local.exit_code == 0, local.stderr
+    assert url_files(url) == folder_files(tmp_path / "local")
+    again = invoke(*base, "-o", url)
+    assert again.exit_code == 3 and f"{url}: holds an export already" in again.stderr
+    assert "gbuf-out-" not in again.stderr
+    resumed = invoke(*base, "-o", url, "--resume")
+    assert resumed.exit_code == 0, resumed.stderr
+    scheduled = invoke(*base[:-2], "-o", f"{memory}/s", "--scheduler", "tcp://127.0.0.1:1")
+    assert scheduled.exit_code == 3 and f"{memory}/s: an output at a URL is not supported with --scheduler" in \
+        scheduled.stderr
+    unknown = invoke(*base, "-o", "nosuchproto://bucket/ds")
+    assert unknown.exit_code == 3 and "nosuchproto://bucket/ds: unknown protocol" in unknown.stderr
+    # A file:// URL is the folder it names.
+    as_uri = invoke(*base, "-o", (tmp_path / "f").as_uri())
+    assert as_uri.exit_code == 0, as_uri.stderr
+    assert folder_files(tmp_path / "f") == folder_files(tmp_path / "local")
+    # A corrupt frame: exit 5 with the others exported (export.json lists it), or 3 with --fail-fast.
+    capture = tmp_path / "cap"
+    shutil.copytree(CAPTURE, capture)
+    bad = capture / "frame0012" / "GBufferB.png"
+    bad.write_bytes(bad.read_bytes()[:200])
+    partial = invoke(str(capture), *base[1:], "-o", f"{memory}/p")
+    assert partial.exit_code == 5 and "1 of 3 frame(s) failed" in partial.stderr, partial.stderr
+    doc = json.loads(url_files(f"{memory}/p")["export.json"])
+    assert [f["frame"] for f in doc["failed_frames"]] == ["frame0012"]
+    assert "ids/frame0012.png" not in url_files(f"{memory}/p")
+    stopped = invoke(str(capture), *base[1:], "-o", f"{memory}/q", "--fail-fast")
+    assert stopped.exit_code == 3 and "frame0012/GBufferB.png" in stopped.stderr
+    assert url_files(f"{memory}/q") == {}
