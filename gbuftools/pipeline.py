@@ -76,7 +76,7 @@ from gbuftools.rules import RuleSet
 if TYPE_CHECKING:
     import concurrent.futures
 
-    from gbuftools.io.remote import RemoteCapture, RemoteOutput
+    from gbuftools.io.remote import PublishTarget, RemoteCapture, RemoteOutput
 
 log = logging.getLogger("gbuftools")
 
@@ -755,13 +755,32 @@ def _frame_work(cap: Capture, lcap: Capture, frame: FrameFiles, kind: str, args:
         seconds["classify"] = time.perf_counter() - t0
         writes = {f"{frame.frame_id}.png": lambda p: write_image(p, label_map.labels),
                   f"{frame.frame_id}_preview.png": lambda p: write_image(p, overlay)}
+    from gbuftools.io.remote import PublishTarget
+
     t0 = time.perf_counter()
-    outputs = {name: _stage(staging, name, frame.frame_id, write) for name, write in writes.items()}
+    if isinstance(staging, PublishTarget):
+        outputs = _stage_and_publish(staging, frame.frame_id, writes)
+    else:
+        outputs = {name: _stage(staging, name, frame.frame_id, write) for name, write in writes.items()}
     t1 = time.perf_counter()
     inputs = _unless_changed(cap, frame, None, before, _input_facts(cap, lcap, frame, None, decoded.meta.side_files))
     seconds["write"] = t1 - t0
     seconds["hash_inputs"] = time.perf_counter() - t1
-    return frame.frame_id, {"inputs": inputs, "outputs": outputs, "seconds": seconds}, None
+    done = {"inputs": inputs, "outputs": outputs, "seconds": seconds}
+    return frame.frame_id, {**done, "published": True} if isinstance(staging, PublishTarget) else done, None
+
+
+def _stage_and_publish(target: PublishTarget, frame_id: str,
+                       writes: Mapping[str, Callable[[Path], None]]) -> dict[str, dict[str, Any]]:
+    """A cluster worker's frame files staged on its own disk and uploaded to the output URL."""
+    with target.open() as out:
+        try:
+            outputs = {name: _stage(out.staging, name, frame_id, write) for name, write in writes.items()}
+            for name in outputs:
+                out.publish(name)
+        except OutputError as err:
+            raise reworded(err, str(err).replace(str(out.staging), target.url.rstrip("/"))) from err
+    return outputs
 
 
 # Frames submitted per worker process ahead of the one the run is waiting for: one running and
@@ -1143,7 +1162,16 @@ def _run_frames(cap: Capture, manifest: Path, run: dict[str, Any], job: tuple[An
             for frame_id in kept:
                 progress(frame_id)
         todo = dataclasses.replace(cap, frames=tuple(f for f in cap.frames if f.frame_id not in kept))
-        task_job = job if files is None else (job[0], staging, *job[1:])
+        # A cluster's workers cannot write into this machine's staging folder of a URL output.
+        where_to: Path | PublishTarget = staging
+        if out is not None and scheduler is not None:
+            from gbuftools.io.remote import PublishTarget
+
+            if out.url.lower().startswith("memory://"):
+                raise OutputError(f"{out.url}: a memory:// output lives in this process only; the cluster's "
+                                  "workers would upload into their own memory (run without --scheduler)")
+            where_to = PublishTarget(out.url, out.storage_options)
+        task_job = job if files is None else (job[0], where_to, *job[1:])
         processes = resolve_jobs(jobs, todo) if todo.frames and scheduler is None else 1
         # Nothing to redo starts no worker.
         results = map_frames(todo, task_job, processes, scheduler=scheduler) if todo.frames else (r for r in ())
@@ -1168,7 +1196,11 @@ def _run_frames(cap: Capture, manifest: Path, run: dict[str, Any], job: tuple[An
                               "seconds": {**score.timing, "hash_inputs": hashing}}
                 else:
                     t0 = time.perf_counter()
+                    # A cluster worker has uploaded a URL output's files itself (PublishTarget).
+                    published = result.pop("published", False)
                     for name in result["outputs"]:
+                        if published:
+                            continue
                         if out is not None:
                             out.publish(name)
                         else:
@@ -1322,7 +1354,7 @@ def decode_dir(path: str | Path, out: str | Path, *, profile: Profile,
         return [f"{frame.frame_id}.exr"]
 
     run = make_settings("decode", profile=profile, options={"camera": dict(sorted((camera or {}).items()))})
-    with remote_output(out, scheduler=scheduler) as (folder, remote):
+    with remote_output(out) as (folder, remote):
         state, failed, kept = _run_frames(cap, folder / MANIFEST, run, ("decode",), files=files, overwrite=overwrite,
                                           resume=resume, fail_fast=fail_fast, progress=progress, jobs=jobs,
                                           scheduler=scheduler, out=remote)
@@ -1334,14 +1366,14 @@ def remote_output(out: str | Path, *, scheduler: str | None = None) -> Iterator[
     """The local folder a run writes its outputs and manifest in, and for an fsspec URL ``out``
     (``file://`` ones are local paths) the RemoteOutput that publishes them: each committed file
     is uploaded so that a reader sees it whole or not at all. Its staging folder, local, is
-    removed when the block ends."""
+    removed when the block ends. ``scheduler`` refuses a URL: for an export, staged whole here."""
     target = local_or_url(out)
     if isinstance(target, Path):
         yield target, None
         return
     if scheduler is not None:
-        raise OutputError(f"{target}: an output at a URL is not supported with --scheduler yet (the cluster's "
-                          "workers would stage files on this machine); write to a folder the workers share")
+        raise OutputError(f"{target}: an export at a URL is staged whole on this machine, where the cluster's "
+                          "workers cannot write; with --scheduler export to a folder the workers share")
     from gbuftools.io.remote import RemoteOutput
 
     with RemoteOutput(target) as remote:
@@ -1413,7 +1445,7 @@ def segment_dir(path: str | Path, out: str | Path, *, profile: Profile, rules: R
     run = make_settings("segment", profile=profile, rules=rules,
                         options={"camera": dict(sorted((camera or {}).items()))})
     aggregates = {"classes.json": (json.dumps(classes_document(rules), indent=2) + "\n").encode()}
-    with remote_output(out, scheduler=scheduler) as (folder, remote):
+    with remote_output(out) as (folder, remote):
         state, failed, kept = _run_frames(cap, folder / MANIFEST, run, ("segment", rules), files=files,
                                           aggregates=aggregates, overwrite=overwrite, resume=resume,
                                           fail_fast=fail_fast, progress=progress, jobs=jobs, scheduler=scheduler,

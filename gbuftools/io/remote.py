@@ -603,6 +603,21 @@ class RemoteOutput:
         return removed
 
 
+@dataclass(frozen=True, slots=True)
+class PublishTarget:
+    """An output URL as a frame task on a cluster worker gets it, in place of a staging folder:
+    the workers' staging is on their own machines, out of the run's reach, so each task stages
+    its frame's files in a RemoteOutput of its own and uploads them itself, each whole, before
+    it returns; the run then commits only the frame's record."""
+
+    url: str
+    storage_options: Mapping[str, Any] = field(default_factory=dict)
+
+    def open(self) -> RemoteOutput:
+        """A RemoteOutput on the URL with a local staging folder on this machine (close it)."""
+        return RemoteOutput(self.url, storage_options=self.storage_options)
+
+
 _MIRROR_RECORD = ".gbuf-mirror.json"
 
 

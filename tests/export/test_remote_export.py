@@ -222,7 +222,7 @@ def test_cli_export_to_a_url_and_its_exit_codes(tmp_path: Path, memory: str) -> 
     resumed = invoke(*base, "-o", url, "--resume")
     assert resumed.exit_code == 0, resumed.stderr
     scheduled = invoke(*base[:-2], "-o", f"{memory}/s", "--scheduler", "tcp://127.0.0.1:1")
-    assert scheduled.exit_code == 3 and f"{memory}/s: an output at a URL is not supported with --scheduler" in \
+    assert scheduled.exit_code == 3 and f"{memory}/s: an export at a URL is staged whole on this machine" in \
         scheduled.stderr
     unknown = invoke(*base, "-o", "nosuchproto://bucket/ds")
     assert unknown.exit_code == 3 and "nosuchproto://bucket/ds: unknown protocol" in unknown.stderr

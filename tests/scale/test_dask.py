@@ -22,6 +22,7 @@ from gbuftools._cores import cores
 from gbuftools.cli import cli
 from gbuftools.distributed import TASKS_PER_THREAD, SchedulerError, thread_settings, threads_per_host
 from gbuftools.export import export_dir
+from gbuftools.manifest import MANIFEST
 from gbuftools.metrics import DEFAULT_BOUNDARY_TOLERANCE
 from gbuftools.pipeline import decode_dir, evaluate_dir, map_frames, open_capture, rules_channels, segment_dir
 from gbuftools.profiles import load_profile
@@ -157,6 +158,52 @@ def test_segment_files_on_the_cluster_equal_local_ones_and_a_rerun_replaces_them
     after = {p.name: p.stat().st_ino for p in staging.iterdir()}
     assert after.keys() == before.keys() and all(after[n] != before[n] for n in before)
     assert _files(staging) == staged["local"]
+
+
+def _dir_store(root: str | None) -> None:
+    """Point fsspec's ``dir://`` at a local folder in this process (None: undo it)."""
+    import fsspec.config
+
+    if root is None:
+        fsspec.config.conf.pop("dir", None)
+    else:
+        fsspec.config.conf["dir"] = {"path": root, "target_protocol": "file"}
+
+
+def test_outputs_at_a_url_from_the_cluster_equal_a_local_run_and_resume(
+        captures: dict[str, Path], cluster: distributed.LocalCluster, client: distributed.Client,
+        tmp_path: Path) -> None:
+    # dir:// over a local folder is a store to gbuftools (not a local path); every worker process
+    # is pointed at the same folder, as every worker of a real cluster reaches the same bucket.
+    store = tmp_path / "store"
+    store.mkdir()
+    client.run(_dir_store, str(store))
+    _dir_store(str(store))
+    try:
+        rules, profile = load_rules(RULES), load_profile("unreal-gbuffer")
+        local = segment_dir(captures["broken"], tmp_path / "local", profile=profile, rules=rules, jobs=1)
+        remote = segment_dir(captures["broken"], "dir://out", profile=profile, rules=rules,
+                             scheduler=cluster.scheduler_address)
+        assert [p.name for p in remote] == [p.name for p in local] and remote.failed == local.failed
+        want = {n: b for n, b in _files(tmp_path / "local").items() if n != MANIFEST}
+        assert {n: b for n, b in _files(store / "out").items() if n != MANIFEST} == want
+        recorded = json.loads((store / "out" / MANIFEST).read_text())
+        assert [f["frame"] for f in recorded["frames"] if f["status"] == "done"] == \
+            [f"frame{i:04d}" for i in range(FRAMES) if i != 5]
+        # The broken frame mended, a resume on the cluster redoes it alone.
+        fixed = tmp_path / "fixed"
+        shutil.copytree(captures["broken"], fixed)
+        shutil.copy(captures["good"] / "frame0005" / "GBufferB.png", fixed / "frame0005" / "GBufferB.png")
+        segment_dir(captures["good"], tmp_path / "good", profile=profile, rules=rules, jobs=1)
+        resumed = segment_dir(fixed, "dir://out", profile=profile, rules=rules, resume=True,
+                              scheduler=cluster.scheduler_address)
+        assert resumed.redone == ("frame0005",) and not resumed.failed
+        assert {n: b for n, b in _files(store / "out").items() if n != MANIFEST} == \
+            {n: b for n, b in _files(tmp_path / "good").items() if n != MANIFEST}
+        assert not [p for p in store.rglob("*") if ".gbuf-" in p.name]
+    finally:
+        client.run(_dir_store, None)
+        _dir_store(None)
 
 
 def test_a_worker_killed_mid_run_loses_no_frame(captures: dict[str, Path], cluster: distributed.LocalCluster,

@@ -235,7 +235,7 @@ def test_bad_urls_exit_3_naming_the_url(tmp_path: Path, memory: str, monkeypatch
     bad_out = invoke("decode", f"{memory}/cap", *PROFILE, "-o", "nosuchproto://bucket/out")
     assert bad_out.exit_code == 3 and "nosuchproto://bucket/out: unknown protocol" in bad_out.stderr
     scheduled = invoke("decode", f"{memory}/cap", *PROFILE, "-o", f"{memory}/out", "--scheduler", "tcp://127.0.0.1:1")
-    assert scheduled.exit_code == 3 and f"{memory}/out: an output at a URL is not supported with --scheduler" in \
+    assert scheduled.exit_code == 3 and f"{memory}/out: a memory:// output lives in this process only" in \
         scheduled.stderr
     # Options that take local paths only refuse a URL rather than make a folder named "memory:".
     for args in (["evaluate", f"{memory}/cap", *PROFILE, "-r", str(RULES), "--html", f"{memory}/r.html"],
