@@ -1268,18 +1268,28 @@ def _run_frames(cap: Capture, manifest: Path, run: dict[str, Any], job: tuple[An
 CHECKPOINT_SECONDS = 30.0
 
 
+def _checkpoint_seconds() -> float:
+    """``GBUFTOOLS_CHECKPOINT_SECONDS``, else CHECKPOINT_SECONDS: a shorter wait loses less of a
+    SIGKILLed run (a preempted spot instance) for an upload per wait."""
+    value = os.environ.get("GBUFTOOLS_CHECKPOINT_SECONDS", "")
+    try:
+        return max(0.0, float(value)) if value else CHECKPOINT_SECONDS
+    except ValueError:
+        raise OutputError(f"GBUFTOOLS_CHECKPOINT_SECONDS: expected a number of seconds, found {value!r}") from None
+
+
 class _Segments:
-    """A run's journal on a store, which cannot append to an object: every CHECKPOINT_SECONDS the
+    """A run's journal on a store, which cannot append to an object: every _checkpoint_seconds() the
     records written since the last upload go up as one object ``<journal>.<seq:06d>``
     (``.gbuf-journal.jsonl.000001``), itself a journal (the header line, then those records).
     Uploading the growing journal whole instead would cost time quadratic in the run's length."""
 
     def __init__(self, out: RemoteOutput, journal: Path) -> None:
-        self.out, self.journal = out, journal
+        self.out, self.journal, self.every = out, journal, _checkpoint_seconds()
         self.seq, self.offset, self.last = 1, 0, time.monotonic()
 
     def flush(self, *, force: bool = False) -> None:
-        if not force and time.monotonic() - self.last < CHECKPOINT_SECONDS:
+        if not force and time.monotonic() - self.last < self.every:
             return
         self.last = time.monotonic()
         try:

@@ -12,9 +12,11 @@ from pathlib import Path
 
 import pytest
 
+from gbuftools.io import read_image_file
 from gbuftools.manifest import JOURNAL, MANIFEST, STAGING_PREFIX, journal_for, read_journal
 from gbuftools.pipeline import report_manifest
 from tests.scale.resume_support import (
+    RULES,
     alive,
     assert_clean,
     assert_valid,
@@ -162,3 +164,35 @@ def test_twenty_kills_at_random_moments_lose_nothing(capture: Path, reference: d
     assert snapshot(out) == reference["segment"], f"seed {seed}"
     assert_clean(out)
     _say(capsys, f"seed {seed}: kills survived: {kills}; runs that finished before their kill: {finished}")
+
+
+def test_a_url_output_sigkilled_mid_run_then_resumed_equals_an_uninterrupted_run(
+        capture: Path, reference: dict[str, object], tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A real process writing to a store (fsspec's dir:// over a local folder: not a local path
+    to gbuftools) is SIGKILLed mid-run: every object at the URL is whole, the journal segments
+    uploaded so far keep their frames, and --resume gives an uninterrupted run's files."""
+    store = tmp_path / "store"
+    store.mkdir()
+    env = {"FSSPEC_DIR_PATH": str(store), "FSSPEC_DIR_TARGET_PROTOCOL": "file",
+           "GBUFTOOLS_CHECKPOINT_SECONDS": "0"}  # a journal segment uploaded per frame
+    for name, value in env.items():
+        monkeypatch.setenv(name, value)
+    out = store / "seg"
+    args = ["segment", str(capture), "-p", "unreal-gbuffer", "-r", str(RULES), "-o", "dir://seg", "--jobs", "1"]
+    segments = lambda: sorted(out.glob(f"{JOURNAL}.*")) if out.is_dir() else []  # noqa: E731
+    proc = start(args, tmp_path / "stderr")
+    assert wait_for(lambda: len(segments()) >= 3, proc), "the run ended before 3 journal segments were uploaded"
+    assert kill(proc, signal.SIGKILL) == -signal.SIGKILL
+    assert not (out / MANIFEST).exists() or not json.loads((out / MANIFEST).read_text())["complete"]
+    # Whole files only: every frame's PNGs read back, no upload is left under its final name.
+    pngs = sorted(out.glob("f*.png"))
+    assert pngs and all(next(iter(read_image_file(p).channels.values())).shape == (180, 320) for p in pngs)
+    import fsspec.config
+
+    monkeypatch.setitem(fsspec.config.conf, "dir", {"path": str(store), "target_protocol": "file"})
+    code, err = invoke(["-v", *args[:-2], "--resume", "--jobs", "1"])
+    assert code == 0, err
+    kept = int(err.split("resume: ")[1].split(" of ")[0])
+    assert kept >= 2, err  # the frames of the segments uploaded before the kill
+    assert snapshot(out) == reference["segment"]
+    assert not [p.name for p in out.iterdir() if p.name.startswith(".")]
