@@ -12,6 +12,7 @@ from gbuftools.cli._options import (
     camera_option,
     camera_values,
     capture_argument,
+    exit_for_failed_frames,
     jobs_option,
     json_option,
     overwrite_option,
@@ -67,12 +68,17 @@ def _parse(spec_classes: tuple[str, ...], channels: str, gt: str | None, profile
               help="Rules TOML file to write.")
 @overwrite_option
 @json_option
+@click.option("--fail-fast", is_flag=True,
+              help="Stop at the first frame that cannot be read (exit 3) instead of leaving it out of the fit "
+                   "and the scores, naming it, and exiting 5 once the rules are written.")
 @jobs_option
 @scheduler_option
-def command(capture: Path, profile: str, options: tuple[str, ...], camera: tuple[str, ...], gt: str | None,
-            gt_dir: Path | None, spec_classes: tuple[str, ...], channels: str, max_boxes: int, min_precision: float,
-            holdout: float, holdout_frames: str | None, seed: int, max_samples: int, single_box: bool,
-            output: Path, overwrite: bool, as_json: bool, jobs: int | None, scheduler: str | None) -> None:
+@click.pass_context
+def command(ctx: click.Context, capture: Path, profile: str, options: tuple[str, ...], camera: tuple[str, ...],
+            gt: str | None, gt_dir: Path | None, spec_classes: tuple[str, ...], channels: str, max_boxes: int,
+            min_precision: float, holdout: float, holdout_frames: str | None, seed: int, max_samples: int,
+            single_box: bool, output: Path, overwrite: bool, as_json: bool, fail_fast: bool, jobs: int | None,
+            scheduler: str | None) -> None:
     """Learn each class as a union of boxes from labelled frames; print train and held-out scores."""
     from gbuftools.fit import fit_rules, score_lines, write_rules
 
@@ -89,10 +95,12 @@ def command(capture: Path, profile: str, options: tuple[str, ...], camera: tuple
                        holdout_frames=holdout_frames, seed=seed, max_samples=max_samples,
                        method="single-box" if single_box else "tree", camera=camera_values(camera),
                        rules_id=output.stem, rules_path=str(output), progress=log.info, jobs=jobs,
-                       scheduler=scheduler)
+                       scheduler=scheduler, fail_fast=fail_fast)
     write_rules(output, result.text, overwrite=overwrite)
+    total = len(result.train_frames) + len(result.held_out_frames) + len(result.failed)
     if as_json:
         _render.emit_json({"output": str(output), **result.summary()})
+        exit_for_failed_frames(ctx, list(result.failed), total, "fitted and scored")
         return
     click.echo(f"training frames ({len(result.train_frames)}): {', '.join(result.train_frames)}")
     click.echo(f"held-out frames ({len(result.held_out_frames)}): {', '.join(result.held_out_frames) or 'none'}")
@@ -102,3 +110,4 @@ def command(capture: Path, profile: str, options: tuple[str, ...], camera: tuple
         click.echo(f"note: {note}")
     boxes = ", ".join(f"{name} {len(cf.boxes)}" for name, cf in result.class_fits.items())
     click.echo(f"wrote {output} (boxes: {boxes}; {result.seconds['total']:.2f} s)")
+    exit_for_failed_frames(ctx, list(result.failed), total, "fitted and scored")

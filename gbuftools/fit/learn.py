@@ -17,7 +17,7 @@ import numpy as np
 from gbuftools._version import __version__
 from gbuftools.channels import split_component
 from gbuftools.classify import class_names
-from gbuftools.errors import FitError
+from gbuftools.errors import CaptureError, FitError
 from gbuftools.fit.boxes import ClassFit, Grid, IBox, best_single_box, decimal_bounds, fit_class, inside, make_grid
 from gbuftools.fit.grids import code_tables
 from gbuftools.fit.sampling import (
@@ -61,6 +61,8 @@ class FitResult:
     notes: tuple[str, ...]
     options: Mapping[str, Any]
     seconds: Mapping[str, float] = field(default_factory=dict)
+    # (frame id, error) of the frames that could not be read, left out of the fit and the scores.
+    failed: tuple[tuple[str, str], ...] = ()
 
     def summary(self) -> dict[str, Any]:
         """A JSON-ready account of the fit (scores as IoU, precision, recall per class)."""
@@ -77,6 +79,7 @@ class FitResult:
             "options": dict(self.options),
             "notes": list(self.notes),
             "seconds": dict(self.seconds),
+            "failed_frames": [{"frame": f, "error": e} for f, e in self.failed],
         }
 
 
@@ -92,8 +95,18 @@ def confusion_scores(conf: Confusion, rules: RuleSet) -> dict[str, Any]:
     }
 
 
+def _failed(failed: dict[str, str], fid: str, error: CaptureError, fail_fast: bool) -> None:
+    """Record a frame that cannot be read, or raise its error with ``fail_fast``."""
+    if fail_fast:
+        raise error
+    if fid not in failed:
+        log.warning("frame %s failed: %s", fid, error)
+        failed[fid] = str(error)
+
+
 def _collect(cap: Capture, frames: Sequence[str], truth: RuleSet, refs: tuple[str, ...], gt_dir: Path | None,
-             max_samples: int, seed: int, progress: Callable[[str], None] | None) -> Samples:
+             max_samples: int, seed: int, progress: Callable[[str], None] | None,
+             failed: dict[str, str], fail_fast: bool) -> Samples:
     n_classes = len(truth.classes)
     per_class = max(1, max_samples // (max(len(frames), 1) * (n_classes + 1)))
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0x73616D70]))
@@ -101,8 +114,12 @@ def _collect(cap: Capture, frames: Sequence[str], truth: RuleSet, refs: tuple[st
     vals, tru, wts, idx = [], [], [], []
     available = np.zeros(n_classes + 1, np.int64)
     for i, fid in enumerate(frames):
-        frame = cap.read(by_id[fid])
-        t = frame_truth(frame, truth, gt_dir)
+        try:
+            frame = cap.read(by_id[fid])
+            t = frame_truth(frame, truth, gt_dir)
+        except CaptureError as err:
+            _failed(failed, fid, err, fail_fast)
+            continue
         v, y, w, counts = sample_frame(planes(frame, refs), frame.valid, t, n_classes=n_classes,
                                        per_class=per_class, rng=rng)
         vals.append(v)
@@ -112,6 +129,9 @@ def _collect(cap: Capture, frames: Sequence[str], truth: RuleSet, refs: tuple[st
         available += counts
         if progress:
             progress(f"sampled frame {fid}: {y.size} pixels")
+    if not vals:
+        raise FitError(f"{cap.where}: no training frame could be read ({len(frames)} failed; the first: "
+                       f"{next(iter(failed.values()), '?')})")
     return Samples(refs, np.concatenate(vals), np.concatenate(tru), np.concatenate(wts), np.concatenate(idx),
                    available)
 
@@ -130,7 +150,7 @@ def fit_rules(path: str | Path, *, profile: Profile | str, classes: Sequence[tup
               max_samples: int = DEFAULT_MAX_SAMPLES, max_leaves: int = 32, min_leaf: int = 10,
               method: str = "tree", camera: Mapping[str, float] | None = None, rules_id: str = "fitted",
               rules_path: str = "<fitted rules>", progress: Callable[[str], None] | None = None,
-              jobs: int | None = 1, scheduler: str | None = None) -> FitResult:
+              jobs: int | None = 1, scheduler: str | None = None, fail_fast: bool = False) -> FitResult:
     """Learn each class as a union of boxes from labelled frames, and score the rules honestly.
 
     Parameters
@@ -164,6 +184,10 @@ def fit_rules(path: str | Path, *, profile: Profile | str, classes: Sequence[tup
         Worker processes that score the rules over every pixel of the train and held-out
         frames, or a Dask scheduler's address whose cluster scores them instead (sampling
         and fitting stay in this process); the scores are the same either way.
+    fail_fast
+        Raise the error of the first frame that cannot be read. Without it such a frame is
+        logged, left out of the sampling and the scores, named in the rules' header and listed
+        in the result's ``failed``.
 
     Returns
     -------
@@ -202,7 +226,8 @@ def fit_rules(path: str | Path, *, profile: Profile | str, classes: Sequence[tup
     if not held:
         notes.append("no held-out frames: every score below is a training score and says nothing about "
                      "unseen frames" + (" (the capture has one frame)" if len(train) == 1 else ""))
-    samples = _collect(cap, train, truth, refs, label_dir, max_samples, seed, progress)
+    failed: dict[str, str] = {}
+    samples = _collect(cap, train, truth, refs, label_dir, max_samples, seed, progress, failed, fail_fast)
     t_sampled = time.perf_counter()
     names = [c.name for c in truth.classes]
     for k, (name, values) in enumerate(classes, start=1):
@@ -210,7 +235,8 @@ def fit_rules(path: str | Path, *, profile: Profile | str, classes: Sequence[tup
             where = f"{gt} value(s) {','.join(map(str, values))}" if gt else f"label id {values[0]}"
             raise FitError(f"class {name!r} ({where}) has no valid pixels in the training frames "
                            f"({', '.join(train)}); check the values, or hold out other frames")
-    tables = code_tables(cap, refs, frame=cap.frame_ids().index(train[0]))
+    readable = next(fid for fid in train if fid not in failed)
+    tables = code_tables(cap, refs, frame=cap.frame_ids().index(readable))
     grids = [make_grid(r, tables[r], samples.values[:, c]) for c, r in enumerate(refs)]
     for g in grids:
         if g.exact:
@@ -269,7 +295,8 @@ def fit_rules(path: str | Path, *, profile: Profile | str, classes: Sequence[tup
                                              resolve_jobs(jobs, split_cap) if ids else 1,
                                              scheduler=scheduler if ids else None):
             if error is not None:
-                raise error
+                _failed(failed, fid, error, fail_fast)
+                continue
             total = result.confusion if total is None else total + result.confusion
             if progress:
                 progress(f"scored {split} frame {fid}")
@@ -282,6 +309,8 @@ def fit_rules(path: str | Path, *, profile: Profile | str, classes: Sequence[tup
                "holdout": holdout if holdout_frames is None else None, "holdout_frames": holdout_frames,
                "seed": seed, "max_samples": max_samples, "max_leaves": max_leaves, "min_leaf": min_leaf,
                "method": method, "truth": f"channel {gt}" if gt else f"label images {label_dir}"}
+    notes += [f"frame {fid} was left out: {error}" for fid, error in failed.items()]
+    train, held = [f for f in train if f not in failed], [f for f in held if f not in failed]
     header = _header(path, prof, cap, train, held, options, sample_counts, grids, scores, rules, notes)
     text = rules_text(rules_id=rules_id, description=description, classes=cdicts, ground_truth=ground_truth,
                       header=header)
@@ -289,7 +318,7 @@ def fit_rules(path: str | Path, *, profile: Profile | str, classes: Sequence[tup
     seconds = {"sample": t_sampled - t_start, "fit": t_fitted - t_sampled, "score": t_scored - t_fitted,
                "total": time.perf_counter() - t_start}
     return FitResult(rules, text, tuple(train), tuple(held), scores, sample_counts, class_fits, tuple(notes),
-                     options, seconds)
+                     options, seconds, tuple(sorted(failed.items(), key=lambda kv: cap.frame_ids().index(kv[0]))))
 
 
 def _parse(text: str, source: str, rules_id: str) -> RuleSet:

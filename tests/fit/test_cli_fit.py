@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 import tomllib
 from pathlib import Path
 
@@ -82,6 +83,36 @@ def test_fit_json_and_holdout_pattern(tmp_path: Path, runner: CliRunner) -> None
     assert doc["held_out_frames"] == ["frame0012", "frame0024"] and doc["train_frames"] == ["frame0000"]
     assert doc["scores"]["held_out"]["classes"]["metal"]["iou"] > 0.9
     assert set(doc["scores"]["train"]) >= {"pixel_accuracy", "mean_iou", "classes"}
+
+
+def test_fit_leaves_out_a_frame_it_cannot_read_and_exits_5(tmp_path: Path, runner: CliRunner) -> None:
+    # A corrupt held-out frame: the fit and the training scores are those of the frames that
+    # read; the frame is named in the output, the rules' header and the JSON, and the run exits 5.
+    capture = tmp_path / "cap"
+    shutil.copytree(DUMP, capture)
+    png = capture / "frame0024" / "GBufferB.png"
+    png.write_bytes(png.read_bytes()[:100])
+    args = [*BASE, "--gt", "stencil", *CLASSES, "--holdout-frames", "frame00[12]*", "--json"]
+    code, stdout, err = run(runner, "fit", capture, *args, "-o", tmp_path / "r.toml")
+    assert code == ExitCode.FRAMES_FAILED, err
+    doc = json.loads(stdout)
+    assert [f["frame"] for f in doc["failed_frames"]] == ["frame0024"] and str(png) in doc["failed_frames"][0]["error"]
+    assert doc["held_out_frames"] == ["frame0012"] and doc["train_frames"] == ["frame0000"]
+    assert "frame frame0024 was left out" in (tmp_path / "r.toml").read_text()
+    assert "1 of 3 frame(s) failed" in err
+    # The same training frame as a fit of the intact capture: the same boxes and training scores.
+    code, good, _ = run(runner, "fit", DUMP, *args, "-o", tmp_path / "g.toml")
+    assert code == ExitCode.OK and json.loads(good)["scores"]["train"] == doc["scores"]["train"]
+    assert tomllib.loads((tmp_path / "g.toml").read_text())["classes"] == \
+        tomllib.loads((tmp_path / "r.toml").read_text())["classes"]
+    code, _, err = run(runner, "fit", capture, *args, "--fail-fast", "-o", tmp_path / "f.toml")
+    assert code == ExitCode.BAD_INPUT and str(png) in err and not (tmp_path / "f.toml").exists()
+    # A training frame that cannot be read is left out too; with no frame left the fit cannot be made.
+    for frame in ("frame0000", "frame0012"):
+        broken = capture / frame / "GBufferB.png"
+        broken.write_bytes(broken.read_bytes()[:100])
+    code, _, err = run(runner, "fit", capture, *args, "-o", tmp_path / "n.toml")
+    assert code == ExitCode.BAD_INPUT and "no training frame could be read" in err
 
 
 @pytest.mark.parametrize(("args", "code", "message"), [
