@@ -9,8 +9,8 @@ from pathlib import Path
 from typing import Any
 from xml.etree import ElementTree as ET
 
-from gbuftools.errors import GateError, OutputError
-from gbuftools.io import write_bytes_atomic
+from gbuftools.errors import GateError
+from gbuftools.io.remote import get_bytes, put_bytes
 from gbuftools.metrics import BoundaryCounts, Confusion
 from gbuftools.report import Report, to_jsonable
 
@@ -180,12 +180,11 @@ def compare(baseline: Report, candidate: Report, max_drop: list[tuple[Metric, fl
                       sorted(set(base_frames) - set(cand_frames)), sorted(set(cand_frames) - set(base_frames)))
 
 
-def write_junit(path: Path, suite: str, gates: list[GateResult], failed_frames: dict[str, str] | None = None,
+def write_junit(path: str | Path, suite: str, gates: list[GateResult], failed_frames: dict[str, str] | None = None,
                 *, overwrite: bool = False) -> None:
-    """A JUnit XML file: one test case per gate and per failed frame, as CI servers show them."""
+    """A JUnit XML file (a path, or an fsspec URL where it is uploaded whole): one test case per
+    gate and per failed frame, as CI servers show them."""
     failed_frames = failed_frames or {}
-    if path.exists() and not overwrite:
-        raise OutputError(f"{path}: exists already; pass --overwrite to replace it")
     failures = sum(not g.passed for g in gates) + len(failed_frames)
     root = ET.Element("testsuites", name="gbuftools", tests=str(len(gates) + len(failed_frames)),
                       failures=str(failures))
@@ -201,18 +200,17 @@ def write_junit(path: Path, suite: str, gates: list[GateResult], failed_frames: 
         case = ET.SubElement(ts, "testcase", classname="gbuftools.frame", name=frame)
         ET.SubElement(case, "failure", message=error, type="FrameFailed").text = error
     ET.indent(root)
-    try:
-        write_bytes_atomic(path, ET.tostring(root, encoding="utf-8", xml_declaration=True) + b"\n")
-    except OSError as err:
-        raise OutputError(f"{path}: cannot write the JUnit report: {err.strerror or err}") from err
+    put_bytes(path, ET.tostring(root, encoding="utf-8", xml_declaration=True) + b"\n", what="JUnit report",
+              overwrite=overwrite)
 
 
-def load_report(path: Path) -> Report:
-    """A report written by ``gbuf evaluate --output``, with errors that name the file."""
+def load_report(path: str | Path) -> Report:
+    """A report written by ``gbuf evaluate --output`` (a path or an fsspec URL), with errors that
+    name the file."""
     import json
 
     try:
-        data = json.loads(path.read_bytes())
+        data = json.loads(get_bytes(path))
     except OSError as err:
         raise GateError(f"{path}: cannot read the report: {err.strerror or err}") from err
     except (UnicodeDecodeError, json.JSONDecodeError) as err:

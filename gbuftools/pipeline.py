@@ -947,23 +947,10 @@ def refuse_existing_url(url: str, *, overwrite: bool) -> None:
 def write_report(report: Report, path: str | Path, *, overwrite: bool = False) -> None:
     """Write a report's JSON document atomically, refusing to replace a file unless asked; ``path``
     may be an fsspec URL, where the report is uploaded whole (see :func:`remote_output`)."""
-    data = (json.dumps(report.to_dict(), indent=2, allow_nan=False) + "\n").encode()
-    parent, name = _split(path)
-    if isinstance(parent, str):
-        from gbuftools.io.remote import RemoteOutput
+    from gbuftools.io.remote import put_bytes
 
-        with RemoteOutput(parent) as out:
-            if out.exists(name) and not overwrite:
-                raise OutputExistsError(f"{out.where(name)}: exists already; pass --overwrite to replace it")
-            out.publish_bytes(name, data)
-        return
-    path = Path(path)
-    if path.exists() and not overwrite:
-        raise OutputExistsError(f"{path}: exists already; pass --overwrite to replace it")
-    try:
-        write_bytes_atomic(path, data)
-    except OSError as err:
-        raise OutputError(f"{path}: cannot write the report: {err.strerror or err}") from err
+    put_bytes(path, (json.dumps(report.to_dict(), indent=2, allow_nan=False) + "\n").encode(), what="report",
+              overwrite=overwrite)
 
 
 class Written(list[Path]):

@@ -55,9 +55,8 @@ def resolve_profile(name: str, options: tuple[str, ...]) -> Profile:
 
 camera_option = click.option("--camera", "camera", multiple=True, metavar="KEY=VALUE",
                              help="Camera parameter, e.g. near=10; overrides camera.json (repeatable).")
-rules_option = click.option("-r", "--rules", "rules_path", required=True,
-                            type=click.Path(dir_okay=False, path_type=Path),
-                            help="Rules TOML file: classes as unions of boxes.")
+
+
 class PathOrUrl(click.ParamType):
     """A local path (as click.Path gives it) or an fsspec URL (``s3://b/cap``), kept as the string
     given: click.Path would fold its ``//`` into ``/``."""
@@ -99,9 +98,14 @@ class LocalPath(PathOrUrl):
         if folder is None:
             self.fail(f"{got}: {self._what} must be a local path (or a file:// URL); URLs are supported for "
                       "the capture of decode, segment, evaluate, export and inspect, for the --output of "
-                      "decode, segment, evaluate and export, and for evaluate's --gt-dir", param, ctx)
+                      "decode, segment, evaluate and export, for evaluate's --gt-dir and --html, and for "
+                      "--junit and compare's reports", param, ctx)
         return self._path.convert(str(folder), param, ctx)  # type: ignore[no-any-return]
 
+
+rules_option = click.option("-r", "--rules", "rules_path", required=True,
+                            type=LocalPath("the rules file", dir_okay=False),
+                            help="Rules TOML file: classes as unions of boxes.")
 
 # Commands whose pipeline reads a capture at a URL (decode, segment, evaluate, export, inspect) take
 # url_capture_argument; the others a local folder, a URL being a usage error until they are wired.
@@ -123,8 +127,9 @@ def gate_values(values: tuple[str, ...], flag: str) -> list[tuple[Any, float]]:
         raise click.BadParameter(str(err), param_hint=flag) from None
 
 
-junit_option = click.option("--junit", type=LocalPath("the JUnit file", dir_okay=False),
-                            help="Write each gate (and each failed frame) as a JUnit XML test case.")
+junit_option = click.option("--junit", type=PathOrUrl(dir_okay=False), metavar="PATH_OR_URL",
+                            help="Write each gate (and each failed frame) as a JUnit XML test case, to this "
+                                 "file or fsspec URL.")
 
 gt_dir_option = click.option("--gt-dir", type=LocalPath("the ground-truth folder", file_okay=False),
                              help="Folder of label images <frame>.png holding class ids; overrides [ground_truth].")

@@ -8,6 +8,7 @@ import click
 
 from gbuftools.cli import _render
 from gbuftools.cli._options import (
+    LocalPath,
     camera_option,
     camera_values,
     capture_argument,
@@ -22,7 +23,7 @@ from gbuftools.rules import load_rules
 @click.command("bench")
 @capture_argument
 @profile_option()
-@click.option("-r", "--rules", "rules_path", type=click.Path(dir_okay=False, path_type=Path),
+@click.option("-r", "--rules", "rules_path", type=LocalPath("the rules file", dir_okay=False),
               help="Rules TOML file; without it only reading and decoding are timed.")
 @camera_option
 @click.option("--repeat", type=click.IntRange(1, 100), default=3, show_default=True,

@@ -7,13 +7,17 @@ from pathlib import Path
 import click
 
 from gbuftools.cli import ExitCode, _render
-from gbuftools.cli._options import gate_values, json_option, junit_option, overwrite_option
+from gbuftools.cli._options import PathOrUrl, gate_values, json_option, junit_option, overwrite_option
 from gbuftools.gates import compare, fail_under, load_report, write_junit
 
 
+def _name(report: Path | str) -> str:
+    return Path(report).name if isinstance(report, Path) else report.rstrip("/").rpartition("/")[2]
+
+
 @click.command("compare")
-@click.argument("baseline", type=click.Path(dir_okay=False, path_type=Path))
-@click.argument("candidate", type=click.Path(dir_okay=False, path_type=Path))
+@click.argument("baseline", type=PathOrUrl(dir_okay=False))
+@click.argument("candidate", type=PathOrUrl(dir_okay=False))
 @click.option("--max-drop", "max_drop", multiple=True, metavar="METRIC=VALUE",
               help="Fail when METRIC fell by more than VALUE, e.g. mean_iou=0.01 or "
                    "class:foliage.iou=0.02 (repeatable).")
@@ -25,7 +29,7 @@ from gbuftools.gates import compare, fail_under, load_report, write_junit
 @junit_option
 @overwrite_option
 @click.pass_context
-def command(ctx: click.Context, baseline: Path, candidate: Path, max_drop: tuple[str, ...],
+def command(ctx: click.Context, baseline: Path | str, candidate: Path | str, max_drop: tuple[str, ...],
             fail_under_: tuple[str, ...], n_frames: int, as_json: bool, junit: Path | None,
             overwrite: bool) -> None:
     """Per class and per frame, what got worse from BASELINE to CANDIDATE (reports of
@@ -36,7 +40,7 @@ def command(ctx: click.Context, baseline: Path, candidate: Path, max_drop: tuple
     result = compare(base, cand, drops)
     results = [*result.gates, *fail_under(cand, floors)]
     if junit is not None:
-        write_junit(junit, f"compare {candidate.name} against {baseline.name}", results, overwrite=overwrite)
+        write_junit(junit, f"compare {_name(candidate)} against {_name(baseline)}", results, overwrite=overwrite)
     if as_json:
         _render.emit_json({**result.to_dict(), "gates": [g.to_dict() for g in results],
                            "passed": all(g.passed for g in results)})

@@ -9,7 +9,6 @@ import click
 
 from gbuftools.cli import ExitCode, _render
 from gbuftools.cli._options import (
-    LocalPath,
     PathOrUrl,
     camera_option,
     camera_values,
@@ -49,8 +48,9 @@ log = logging.getLogger("gbuftools")
 @click.option("-o", "--output", type=PathOrUrl(dir_okay=False),
               help="Also write the JSON report to this file (or fsspec URL), and record each frame's result in "
                    "<stem>.gbuf-manifest.json beside it, so that --resume can finish a killed run.")
-@click.option("--html", "html_path", type=LocalPath("the HTML report", dir_okay=False),
-              help="Also write a self-contained HTML report (tables, charts, worst frames) to this file.")
+@click.option("--html", "html_path", type=PathOrUrl(dir_okay=False), metavar="PATH_OR_URL",
+              help="Also write a self-contained HTML report (tables, charts, worst frames) to this file "
+                   "(or fsspec URL).")
 @click.option("--worst", type=click.IntRange(min=0), default=6, show_default=True,
               help="How many frames of lowest pixel accuracy the HTML report shows with their errors.")
 @click.option("--fail-under", "fail_under_", multiple=True, metavar="METRIC=VALUE",
@@ -69,8 +69,8 @@ log = logging.getLogger("gbuftools")
 @click.pass_context
 def command(ctx: click.Context, capture: Path | str, profile: str, options: tuple[str, ...], rules_path: Path,
             camera: tuple[str, ...], gt_dir: Path | str | None, as_json: bool, output: Path | str | None,
-            html_path: Path | None, worst: int, fail_under_: tuple[str, ...], boundary_tolerance: int,
-            junit: Path | None, fail_fast: bool, jobs: int | None, scheduler: str | None, overwrite: bool,
+            html_path: Path | str | None, worst: int, fail_under_: tuple[str, ...], boundary_tolerance: int,
+            junit: Path | str | None, fail_fast: bool, jobs: int | None, scheduler: str | None, overwrite: bool,
             resume: bool) -> None:
     """Pixel accuracy, IoU, Dice, precision, recall and boundary F per frame and in total.
 

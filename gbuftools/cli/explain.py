@@ -8,6 +8,7 @@ import click
 
 from gbuftools.cli import _render
 from gbuftools.cli._options import (
+    LocalPath,
     camera_option,
     camera_values,
     capture_argument,
@@ -36,7 +37,7 @@ def _pixel(ctx: click.Context, param: click.Parameter, value: str) -> tuple[int,
 @camera_option
 @click.option("--frame", "frame_id", required=True, help="Frame id (as gbuf evaluate lists them).")
 @click.option("--pixel", required=True, callback=_pixel, metavar="X,Y", help="Column,row from the top left.")
-@click.option("--gt-dir", type=click.Path(file_okay=False, path_type=Path),
+@click.option("--gt-dir", type=LocalPath("the ground-truth folder", file_okay=False),
               help="Folder of label images <frame>.png, for the pixel's truth.")
 @json_option
 def command(capture: Path, profile: str, options: tuple[str, ...], rules_path: Path, camera: tuple[str, ...],

@@ -9,6 +9,7 @@ import click
 
 from gbuftools.cli import _render
 from gbuftools.cli._options import (
+    LocalPath,
     camera_option,
     camera_values,
     capture_argument,
@@ -47,7 +48,7 @@ def _parse(spec_classes: tuple[str, ...], channels: str, gt: str | None, profile
 @camera_option
 @click.option("--gt", type=click.Choice(["stencil", "object_id", "material_id"]),
               help="Integer channel of the capture holding the truth.")
-@click.option("--gt-dir", type=click.Path(file_okay=False, path_type=Path),
+@click.option("--gt-dir", type=LocalPath("the ground-truth folder", file_okay=False),
               help="Folder of label images <frame>.png holding class ids (instead of --gt).")
 @click.option("--class", "spec_classes", multiple=True, required=True, metavar="NAME=VALUES",
               help="A class and its truth values, e.g. foliage=1,2 or crate=4-6 (repeatable; order = priority).")
@@ -64,7 +65,7 @@ def _parse(spec_classes: tuple[str, ...], channels: str, gt: str | None, profile
 @click.option("--max-samples", type=click.IntRange(100), default=200_000, show_default=True,
               help="Pixels sampled in all, split over training frames and classes.")
 @click.option("--single-box", is_flag=True, help="Fit the best single box per class instead (a baseline).")
-@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), required=True,
+@click.option("-o", "--output", type=LocalPath("the rules file", dir_okay=False), required=True,
               help="Rules TOML file to write.")
 @overwrite_option
 @json_option

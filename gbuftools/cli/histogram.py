@@ -8,6 +8,7 @@ import click
 
 from gbuftools.cli import _render
 from gbuftools.cli._options import (
+    LocalPath,
     camera_option,
     camera_values,
     capture_argument,
@@ -31,7 +32,7 @@ from gbuftools.rules import load_rules
 @click.option("--bins", type=click.IntRange(2, 4096), default=64, show_default=True, help="Bins per histogram.")
 @click.option("--max-samples", type=click.IntRange(100), default=200_000, show_default=True,
               help="Pixels sampled in all, split over frames and classes.")
-@click.option("-o", "--output", type=click.Path(file_okay=False, path_type=Path), required=True,
+@click.option("-o", "--output", type=LocalPath("the histogram folder", file_okay=False), required=True,
               help="Folder for <channel>.png.")
 @overwrite_option
 @json_option

@@ -9,6 +9,7 @@ import click
 
 from gbuftools.channels import get_channel, split_component
 from gbuftools.cli._options import (
+    LocalPath,
     camera_option,
     camera_values,
     capture_argument,
@@ -59,7 +60,7 @@ def _channels(_ctx: click.Context, _param: click.Parameter, value: str | None) -
               help=f"Frames per sheet when OUTPUT is a folder [default: {DEFAULT_PER_SHEET}].")
 @click.option("--tile-width", type=click.IntRange(min=16), default=DEFAULT_TILE_WIDTH, show_default=True,
               help="Widest tile in pixels; larger frames are subsampled by an integer step.")
-@click.option("-o", "--output", required=True, type=click.Path(path_type=Path),
+@click.option("-o", "--output", required=True, type=LocalPath("the contact sheet"),
               help="SHEET.png for one sheet, or a folder for sheet-0001.png, sheet-0002.png, …")
 @overwrite_option
 def command(capture: Path, profile: str, options: tuple[str, ...], rules_path: Path, camera: tuple[str, ...],

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from gbuftools._version import __version__
-from gbuftools.errors import CaptureError, OutputError, OutputExistsError, RulesError
+from gbuftools.errors import CaptureError, OutputExistsError, RulesError
 from gbuftools.export import _plots
 from gbuftools.export.preview import (
     ERROR_LEGEND,
@@ -28,7 +28,7 @@ from gbuftools.export.preview import (
     render_sheet,
     stride_for,
 )
-from gbuftools.io import write_bytes_atomic
+from gbuftools.io.remote import is_url, put_bytes
 from gbuftools.pipeline import ground_truth_folder, open_capture, rules_channels, score_frame
 from gbuftools.profiles import Profile
 from gbuftools.report import Report
@@ -231,21 +231,19 @@ def refuse_existing(path: Path, *, overwrite: bool) -> None:
 
 def write_html_report(report: Report, path: str | Path, *, capture: str | Path, profile: Profile, rules: RuleSet,
                       gt_dir: str | Path | None = None, camera: Mapping[str, float] | None = None,
-                      worst: int = DEFAULT_WORST, overwrite: bool = False) -> Path:
-    """Write the HTML report of an evaluation atomically.
+                      worst: int = DEFAULT_WORST, overwrite: bool = False) -> str | Path:
+    """Write the HTML report of an evaluation atomically; ``path`` may be an fsspec URL, where
+    it is uploaded whole.
 
     The ``worst`` frames of lowest pixel accuracy are read and classified again
     (and must score as the report says) to draw their errors; nothing else is re-read.
     """
-    path = Path(path)
-    refuse_existing(path, overwrite=overwrite)
+    if not is_url(path):
+        refuse_existing(Path(path), overwrite=overwrite)
     thumbs = worst_thumbnails(report, capture, profile=profile, rules=rules, frames=worst_frames(report, worst),
                               gt_dir=gt_dir, camera=camera)
     doc = html_document(report, rules=rules, thumbnails=thumbs, worst=worst)
-    try:
-        write_bytes_atomic(path, doc.encode("utf-8"))
-    except OSError as err:
-        raise OutputError(f"{path}: cannot write the HTML report: {err.strerror or err}") from err
+    put_bytes(path, doc.encode("utf-8"), what="HTML report", overwrite=overwrite)
     return path
 
 

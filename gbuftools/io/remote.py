@@ -41,7 +41,7 @@ from pathlib import Path, PurePosixPath
 from typing import Any
 
 from gbuftools._hash import HASH, hasher
-from gbuftools.errors import CaptureError, GbufError, OutputError, reworded
+from gbuftools.errors import CaptureError, GbufError, OutputError, OutputExistsError, reworded
 from gbuftools.io.capture import FrameFiles
 
 # A scheme of two or more letters (a Windows drive letter is one), optionally chained
@@ -682,3 +682,47 @@ def mirror_folder(url: str, suffixes: tuple[str, ...], *, storage_options: Mappi
         raise CaptureError(f"{url}: cannot keep its local copy in {dest}: {err.strerror or err} "
                            "(set GBUFTOOLS_CACHE_DIR to another folder)") from err
     return dest
+
+
+def put_bytes(target: str | os.PathLike[str], data: bytes, *, what: str, overwrite: bool = False) -> None:
+    """Write one whole file (a report) to a local path or an fsspec URL, refusing to replace an
+    existing one unless ``overwrite``: locally a temporary file renamed into place, at a URL one
+    upload a reader sees whole or not at all (see :meth:`RemoteOutput.publish`). ``what`` names
+    the file in messages ("HTML report")."""
+    url = str(target) if is_url(target) else None
+    local = Path(target) if url is None else local_path(url)
+    if local is None:
+        assert url is not None
+        head, _, name = url.rstrip("/").rpartition("/")
+        # memory://report.json: the folder is the file system's root.
+        with RemoteOutput(f"{head}/" if head.endswith(":/") else head) as out:
+            if out.exists(name) and not overwrite:
+                raise OutputExistsError(f"{out.where(name)}: exists already; pass --overwrite to replace it")
+            out.publish_bytes(name, data)
+        return
+    from gbuftools.io import write_bytes_atomic
+
+    if local.exists() and not overwrite:
+        raise OutputExistsError(f"{local}: exists already; pass --overwrite to replace it")
+    try:
+        write_bytes_atomic(local, data)
+    except OSError as err:
+        raise OutputError(f"{local}: cannot write the {what}: {err.strerror or err}") from err
+
+
+def get_bytes(source: str | os.PathLike[str]) -> bytes:
+    """The whole content of a local file or of a file at an fsspec URL (a baseline report in a
+    bucket); OSError (FileNotFoundError for a missing one) on failure, naming nothing: the
+    caller says what the file was for."""
+    url = str(source) if is_url(source) else None
+    local = Path(source) if url is None else local_path(url)
+    if local is not None:
+        return local.read_bytes()
+    assert url is not None
+    fs, path = open_fs(url)
+    try:
+        return bytes(fs.cat_file(path))
+    except OSError:
+        raise
+    except Exception as err:
+        raise OSError(_reason(err)) from err

@@ -238,9 +238,9 @@ def test_bad_urls_exit_3_naming_the_url(tmp_path: Path, memory: str, monkeypatch
     assert scheduled.exit_code == 3 and f"{memory}/out: a memory:// output lives in this process only" in \
         scheduled.stderr
     # Options that take local paths only refuse a URL rather than make a folder named "memory:".
-    for args in (["evaluate", f"{memory}/cap", *PROFILE, "-r", str(RULES), "--html", f"{memory}/r.html"],
-                 ["preview", str(GBUFFER), *PROFILE, "-r", str(RULES), "--gt-dir", f"{memory}/gt",
-                  "-o", str(tmp_path / "sheet.png")]):
+    for args in (["preview", str(GBUFFER), *PROFILE, "-r", str(RULES), "--gt-dir", f"{memory}/gt",
+                  "-o", str(tmp_path / "sheet.png")],
+                 ["preview", str(GBUFFER), *PROFILE, "-r", str(RULES), "-o", f"{memory}/sheet.png"]):
         refused = invoke(*args)
         assert refused.exit_code == 2 and f"{memory}/" in refused.stderr and "must be a local path" in refused.stderr
     assert not Path("memory:").exists()
@@ -408,3 +408,28 @@ def test_cryptomatte_sidecars_of_a_url_capture_are_fetched_recorded_and_checked(
     gone = evaluate_dir(f"{memory}/cap", profile=prof, rules=rules)
     (_, error), = [e for e in gone.failed if e[0] == "frame0024"]
     assert f"{memory}/cap/manifests/frame0024_542cafa.json" in error and "gbuf-fetch" not in error
+
+
+def test_ci_reports_at_urls_html_junit_and_a_baseline_in_a_bucket(tmp_path: Path, memory: str) -> None:
+    # A CI job keeps its baseline in a bucket and writes its reports there; the files are those
+    # of a local run (the HTML and JUnit reports name the capture, the same in both).
+    args = ["evaluate", str(GBUFFER), *PROFILE, "-r", str(RULES), "--fail-under", "mean_iou=0.5"]
+    local = invoke(*args, "-o", str(tmp_path / "r.json"), "--html", str(tmp_path / "r.html"),
+                   "--junit", str(tmp_path / "j.xml"))
+    remote = invoke(*args, "-o", f"{memory}/ci/r.json", "--html", f"{memory}/ci/r.html", "--junit",
+                    f"{memory}/ci/j.xml")
+    assert local.exit_code == 0 and remote.exit_code == 0, remote.stderr
+    got = remote_files(f"{memory}/ci")
+    assert got["r.html"] == (tmp_path / "r.html").read_bytes()
+    assert got["j.xml"] == (tmp_path / "j.xml").read_bytes()
+    again = invoke(*args, "--html", f"{memory}/ci/r.html")
+    assert again.exit_code == 3 and f"{memory}/ci/r.html: exists already" in again.stderr
+    # compare: the baseline and the candidate at URLs, the JUnit report too.
+    fs, root = fsspec.core.url_to_fs(f"{memory}/ci")
+    fs.pipe_file(f"{root}/base.json", (tmp_path / "r.json").read_bytes())
+    gate = invoke("compare", f"{memory}/ci/base.json", f"{memory}/ci/r.json", "--max-drop", "mean_iou=0.01",
+                  "--junit", f"{memory}/ci/compare.xml")
+    assert gate.exit_code == 0, gate.stderr
+    assert b'name="mean_iou"' in remote_files(f"{memory}/ci")["compare.xml"]
+    missing = invoke("compare", f"{memory}/ci/none.json", f"{memory}/ci/r.json")
+    assert missing.exit_code == 3 and f"{memory}/ci/none.json: cannot read the report" in missing.stderr
