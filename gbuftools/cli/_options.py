@@ -172,9 +172,10 @@ def check_resume(resume: bool, overwrite: bool) -> None:
 
 
 @contextlib.contextmanager
-def exit_on_signal(ctx: click.Context) -> Iterator[None]:
+def exit_on_signal(ctx: click.Context, *, then: str = "the frames finished so far are kept: rerun with "
+                                                     "--resume to finish the run") -> Iterator[None]:
     """Run the block so that SIGINT and SIGTERM end it cleanly (the pipeline removes its staging
-    folder and leaves a consistent journal), then exit 130 or 143 with what to do next."""
+    folder and leaves a consistent journal), then exit 130 or 143 saying ``then``, what to do next."""
     import logging
 
     from gbuftools.manifest import Interrupted, interruptible
@@ -183,8 +184,7 @@ def exit_on_signal(ctx: click.Context) -> Iterator[None]:
         with interruptible():
             yield
     except Interrupted as err:
-        logging.getLogger("gbuftools").error("%s; the frames finished so far are kept: rerun with --resume to "
-                                             "finish the run", err)
+        logging.getLogger("gbuftools").error("%s; %s", err, then)
         ctx.exit(err.exit_code)
 
 

@@ -12,6 +12,7 @@ from gbuftools.cli._options import (
     camera_option,
     camera_values,
     exit_for_failed_frames,
+    exit_on_signal,
     jobs_option,
     overwrite_option,
     profile_option,
@@ -72,11 +73,12 @@ def command(ctx: click.Context, capture: Path | str, profile: str, options: tupl
     if overwrite and resume:
         raise click.UsageError("--overwrite and --resume exclude each other")
     refuse_jobs_with_scheduler(jobs, scheduler)
-    result = export_dir(capture, output, profile=resolve_profile(profile, options), rules=load_rules(rules_path),
-                        formats=formats, camera=camera_values(camera), overwrite=overwrite, resume=resume,
-                        instances=instances, stuff=[s.strip() for s in stuff.split(",") if s.strip()],
-                        tolerance=polygon_tolerance, progress=lambda f: log.info("exported frame %s", f), jobs=jobs,
-                        scheduler=scheduler, fail_fast=fail_fast)
+    with exit_on_signal(ctx, then="nothing of this run was published: the output is as it was"):
+        result = export_dir(capture, output, profile=resolve_profile(profile, options), rules=load_rules(rules_path),
+                            formats=formats, camera=camera_values(camera), overwrite=overwrite, resume=resume,
+                            instances=instances, stuff=[s.strip() for s in stuff.split(",") if s.strip()],
+                            tolerance=polygon_tolerance, progress=lambda f: log.info("exported frame %s", f), jobs=jobs,
+                            scheduler=scheduler, fail_fast=fail_fast)
     log.info("exported %d frame(s) (%d kept), %d instance(s) from %s; %d file(s) in %s",
              len(result.redone) + len(result.kept), len(result.kept), result.instances, result.instance_source,
              len(result.files), output)

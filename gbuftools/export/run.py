@@ -29,6 +29,7 @@ from gbuftools.pipeline import (
     local_or_url,
     map_frames,
     open_capture,
+    ordered_window,
     refuse_undecodable,
     remote_output,
     resolve_jobs,
@@ -270,9 +271,9 @@ class _Url:
 
         names = sorted({rel for files in maps for rel in files if _plain(rel)})
         with concurrent.futures.ThreadPoolExecutor(_URL_THREADS) as pool:
-            hashes = dict(zip(names, pool.map(
-                lambda rel: self._sha256(rel, self.previous.joinpath(*rel.split("/")) if keep else None), names),
-                strict=True))
+            hashes = dict(zip(names, ordered_window(
+                pool, lambda i: self._sha256(names[i], self.previous.joinpath(*names[i].split("/")) if keep else None),
+                len(names), 2 * _URL_THREADS), strict=True))
         return [all(hashes.get(rel) == sha for rel, sha in files.items()) for files in maps]
 
     def records(self, fmt: Format) -> dict[str, Record]:
@@ -306,6 +307,11 @@ class _Url:
             # What marks the export complete, so only once every file it lists is in place.
             self.remote.publish(MANIFEST)
         except GbufError as err:
+            if isinstance(err, OutputError) and str(self.remote.staging) in str(err):
+                # A writer failed on the local staging disk, not at the URL: say which disk.
+                raise OutputError(f"{url}: cannot stage the export on local disk ({err}); an export to a URL is "
+                                  f"staged whole in {tempfile.gettempdir()} before it is uploaded: free space "
+                                  "there or set TMPDIR") from err
             named = self.named(err)
             if named is err:
                 raise
@@ -320,7 +326,8 @@ class _Url:
 
         pool = concurrent.futures.ThreadPoolExecutor(_URL_THREADS)
         try:
-            for _ in pool.map(self.remote.publish, names):
+            # A few uploads queued at a time: an export of 100 000 frames has ~10^6 files.
+            for _ in ordered_window(pool, lambda i: self.remote.publish(names[i]), len(names), 2 * _URL_THREADS):
                 pass
         finally:
             # After a failed upload the others not started are not worth starting.

@@ -491,6 +491,11 @@ class RemoteOutput:
                 self.fs.put_file(str(source), tmp)
                 if self.local:
                     Path(tmp).replace(dest)
+                elif type(self.fs).mv is _generic_mv():
+                    # fsspec's generic mv expands its paths as globs: a frame named shot[1]
+                    # would copy nothing and then fail to delete. cp_file and rm_file take names.
+                    self.fs.cp_file(tmp, dest)
+                    self.fs.rm_file(tmp)
                 else:
                     self.fs.mv(tmp, dest)
             except Exception as err:
@@ -583,19 +588,19 @@ class RemoteOutput:
             raise OutputError(f"{self.url}: cannot list the output folder: {_reason(err)}") from err
 
     def remove_stale(self) -> list[str]:
-        """Delete the temporary uploads a killed run left (top level and one folder deep) and
-        return their relative names. Object stores have none: they upload to the final key."""
+        """Delete the temporary uploads a killed run left, at any depth (voc's files are two
+        folders deep), and return their relative names. Object stores have none: they upload to
+        the final key."""
         if self.atomic_put:
             return []
         removed = []
+        prefix = self.root.rstrip("/") + "/" if self.root else ""
         try:
-            top = _entries(self.fs, self.root) if self.fs.isdir(self.root) else []
-            listing = [(name, kind, name) for name, kind, _ in top]
-            for folder in [name for name, kind, _ in top if kind == "directory"]:
-                listing += [(n, k, f"{folder}/{n}") for n, k, _ in _entries(self.fs, _join(self.root, folder))]
-            for name, kind, rel in listing:
-                if kind == "file" and _STALE_UPLOAD.match(name):
-                    self.fs.rm_file(_join(self.root, rel))
+            found = self.fs.find(self.root) if self.fs.isdir(self.root) else []
+            for path in (str(p) for p in found):
+                rel = path[len(prefix):] if path.startswith(prefix) else path
+                if _STALE_UPLOAD.match(posixpath.basename(rel)):
+                    self.fs.rm_file(path)
                     removed.append(rel)
         except Exception as err:
             raise OutputError(f"{self.url}: cannot remove the temporary files of an interrupted run: "
@@ -616,6 +621,12 @@ class PublishTarget:
     def open(self) -> RemoteOutput:
         """A RemoteOutput on the URL with a local staging folder on this machine (close it)."""
         return RemoteOutput(self.url, storage_options=self.storage_options)
+
+
+def _generic_mv() -> Any:
+    import fsspec
+
+    return fsspec.AbstractFileSystem.mv
 
 
 _MIRROR_RECORD = ".gbuf-mirror.json"

@@ -11,8 +11,13 @@ from __future__ import annotations
 
 import errno
 import json
+import os
 import re
 import shutil
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -243,3 +248,32 @@ def test_cli_export_to_a_url_and_its_exit_codes(tmp_path: Path, memory: str) -> 
     stopped = invoke(str(capture), *base[1:], "-o", f"{memory}/q", "--fail-fast")
     assert stopped.exit_code == 3 and "frame0012/GBufferB.png" in stopped.stderr
     assert url_files(f"{memory}/q") == {}
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=lambda s: s.name)
+def test_a_signalled_export_to_a_url_publishes_nothing_and_leaves_no_staging(
+        sig: signal.Signals, store: Path, tmp_path: Path) -> None:
+    # A real gbuf process, stopped while it exports (a CI timeout, a pod stopped): exit 128 + the
+    # signal, the URL as it was, and nothing of the staged export left in TMPDIR.
+    run(CAPTURE, "dir://ds", formats="ids")
+    before = url_files("dir://ds")
+    capture = tmp_path / "cap"
+    for i in range(24):
+        shutil.copytree(CAPTURE / FRAMES[i % 3], capture / f"f{i:03d}")
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    env = {**os.environ, "TMPDIR": str(tmp), "FSSPEC_DIR_PATH": str(store), "FSSPEC_DIR_TARGET_PROTOCOL": "file"}
+    with (tmp_path / "stderr").open("wb") as err:
+        proc = subprocess.Popen([sys.executable, "-m", "gbuftools", "-v", "export", str(capture), "-p",
+                                 "unreal-gbuffer", "-r", str(RULES), "-f", "ids,voc", "-o", "dir://ds",
+                                 "--overwrite", "--jobs", "1"], stderr=err, env=env)
+    deadline = time.monotonic() + 60
+    while b"exported frame f002" not in (tmp_path / "stderr").read_bytes():
+        assert proc.poll() is None and time.monotonic() < deadline, (tmp_path / "stderr").read_text()
+        time.sleep(0.01)
+    proc.send_signal(sig)
+    assert proc.wait(timeout=60) == 128 + sig, (tmp_path / "stderr").read_text()
+    text = (tmp_path / "stderr").read_text()
+    assert "nothing of this run was published" in text and "Traceback" not in text
+    assert url_files("dir://ds") == before
+    assert not list(tmp.iterdir())

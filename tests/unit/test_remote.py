@@ -398,12 +398,24 @@ def test_a_failed_rename_leaves_the_destination_as_it_was(memory: str) -> None:
 
 def test_remove_stale_deletes_only_interrupted_uploads(memory: str) -> None:
     fs, root = open_fs(memory)
+    deep = "voc/SegmentationClass/.f5.00c0ffee.gbuf-upload.png"  # two folders deep, as voc writes
     for rel in ["f1.exr", ".f2.0123abcd.gbuf-upload.exr", "images/.f3.deadbeef.gbuf-upload.png", ".hidden",
-                "images/f3.png", ".f4.0123abcd.tmp.exr"]:
+                "images/f3.png", ".f4.0123abcd.tmp.exr", deep, "voc/SegmentationClass/f5.png"]:
         fs.pipe_file(f"{root}/{rel}", b"x")
     with RemoteOutput(memory) as out:
-        assert sorted(out.remove_stale()) == [".f2.0123abcd.gbuf-upload.exr", "images/.f3.deadbeef.gbuf-upload.png"]
-    assert remote_names(memory) == [".f4.0123abcd.tmp.exr", ".hidden", "f1.exr", "images/f3.png"]
+        assert sorted(out.remove_stale()) == [".f2.0123abcd.gbuf-upload.exr", "images/.f3.deadbeef.gbuf-upload.png",
+                                              deep]
+    assert remote_names(memory) == [".f4.0123abcd.tmp.exr", ".hidden", "f1.exr", "images/f3.png",
+                                    "voc/SegmentationClass/f5.png"]
+
+
+def test_names_with_glob_characters_are_published_as_names(tmp_path: Path, memory: str) -> None:
+    # fsspec's generic mv reads its paths as globs: shot[1].png would match nothing.
+    with RemoteOutput(memory) as out:
+        for rel in ("shot[1].png", "a*b?.png"):
+            out.staged(rel).write_bytes(rel.encode())
+            out.publish(rel)
+    assert remote_names(memory) == ["a*b?.png", "shot[1].png"]
 
 
 def test_exists_read_bytes_facts_and_remove(tmp_path: Path, memory: str) -> None:
