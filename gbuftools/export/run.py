@@ -307,11 +307,6 @@ class _Url:
             # What marks the export complete, so only once every file it lists is in place.
             self.remote.publish(MANIFEST)
         except GbufError as err:
-            if isinstance(err, OutputError) and str(self.remote.staging) in str(err):
-                # A writer failed on the local staging disk, not at the URL: say which disk.
-                raise OutputError(f"{url}: cannot stage the export on local disk ({err}); an export to a URL is "
-                                  f"staged whole in {tempfile.gettempdir()} before it is uploaded: free space "
-                                  "there or set TMPDIR") from err
             named = self.named(err)
             if named is err:
                 raise
@@ -346,9 +341,14 @@ class _Url:
         return {str(p)[len(prefix):] for p in found if str(p).startswith(prefix)}
 
     def named(self, err: GbufError) -> GbufError:
-        """``err`` naming the URL instead of the local staging folder or copies."""
+        """``err`` naming the URL instead of the local staging folder or copies; a writer's failure
+        in the staging folder is said to be the local disk's, not the store's."""
         url = self.remote.url.rstrip("/")
         text = str(err)
+        if isinstance(err, OutputError) and str(self.remote.staging) in text and "cannot upload" not in text:
+            return OutputError(f"{url}: cannot stage the export on local disk ({text}); an export to a URL is "
+                               f"staged whole in {tempfile.gettempdir()} before it is uploaded: free space there "
+                               "or set TMPDIR")
         for local in (self.remote.staging, self.previous, self.remote.staging.parent):
             text = text.replace(str(local), url)
         return reworded(err, text)

@@ -277,3 +277,26 @@ def test_a_signalled_export_to_a_url_publishes_nothing_and_leaves_no_staging(
     assert "nothing of this run was published" in text and "Traceback" not in text
     assert url_files("dir://ds") == before
     assert not list(tmp.iterdir())
+
+
+def test_a_staging_disk_that_refuses_a_write_is_named_as_the_local_disk(tmp_path: Path) -> None:
+    # A file-size limit makes every local write over 40 kB fail (EFBIG), as a full TMPDIR would:
+    # the image writer's error is about the local staging disk, not the store.
+    probe = f"""
+import resource, signal, sys
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+resource.setrlimit(resource.RLIMIT_FSIZE, (40_000, resource.RLIM_INFINITY))
+import gbuftools as gb
+from gbuftools.errors import OutputError
+from gbuftools.export import export_dir
+try:
+    export_dir({str(CAPTURE)!r}, "memory:///gbuf-efbig/ds", profile=gb.load_profile("unreal-gbuffer"),
+               rules=gb.load_rules({str(RULES)!r}), formats="ids", jobs=1)
+except OutputError as err:
+    print(err)
+    sys.exit(3)
+"""
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 3, out.stderr
+    assert out.stdout.startswith("memory:///gbuf-efbig/ds: cannot stage the export on local disk ("), out.stdout
+    assert "set TMPDIR" in out.stdout
