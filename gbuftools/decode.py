@@ -359,8 +359,10 @@ def _valid_mask(profile: Profile, channels: Mapping[str, AnyArray], coded: Mappi
 
     marked: set[str] = set()
     ranges: dict[str, tuple[float, float]] = {}
-    valid = np.ones(shape, dtype=bool)
+    # The first coded test writes the mask rather than ANDs into it, so it is not filled first.
     tests = [*((n, True) for n in profile.valid_finite), *((n, False) for n in profile.valid_nonzero)]
+    fresh = any(n in coded for n, _ in tests)
+    valid = np.empty(shape, dtype=bool) if fresh else np.ones(shape, dtype=bool)
     for name, finite in tests:
         c = coded.get(name)
         if c is None:
@@ -371,8 +373,9 @@ def _valid_mask(profile: Profile, channels: Mapping[str, AnyArray], coded: Mappi
                 keep = np.ones(table.shape, bool) if table.dtype.kind == "u" else np.isfinite(table)
             else:
                 keep = np.asarray(table != 0, bool)
-        if and_keep(valid, c.codes, keep, c.flags):
+        if and_keep(valid, c.codes, keep, c.flags, overwrite=fresh):
             marked.add(name)
+        fresh = False
     arrays = [(n, finite) for n, finite in tests if n not in coded and n not in keeps]
     last = next((i for i in range(len(arrays) - 1, -1, -1)
                  if arrays[i][1] and channels[arrays[i][0]].dtype == np.float32

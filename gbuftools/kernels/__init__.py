@@ -71,13 +71,15 @@ class ClassifyResult:
 def _check_array(
     name: str, arr: object, dtype: type[np.generic], ndim: int, shape_doc: str
 ) -> NDArray[Any]:
-    want = np.dtype(dtype).name
+    # The dtype's name is looked up only for a message: it costs ~4 us, on every kernel call.
     if not isinstance(arr, np.ndarray):
+        want = np.dtype(dtype).name
         raise TypeError(
             f"{name}: expected a numpy.ndarray of {want} with shape {shape_doc}, found "
             f"{type(arr).__name__}; convert it with np.asarray({name}, dtype=np.{want})"
         )
     if arr.dtype != np.dtype(dtype):
+        want = np.dtype(dtype).name
         raise TypeError(
             f"{name}: expected dtype {want} (native byte order), found {arr.dtype.str} "
             f"({arr.dtype.name}); inputs are never cast silently, convert explicitly with "
@@ -424,11 +426,14 @@ def flag_counts(codes: tuple[NDArray[Any], ...], flags: tuple[NDArray[np.uint8],
 
 
 def and_keep(valid: NDArray[np.bool_], codes: NDArray[Any], keep: NDArray[np.bool_],
-             marks: NDArray[Any] | None = None, *, n_threads: int | None = None) -> int:
+             marks: NDArray[Any] | None = None, *, overwrite: bool = False, n_threads: int | None = None) -> int:
     """In place, ``valid &= keep[codes]`` (``valid`` C-contiguous bool, ``keep`` one entry per
-    code); returns how many pixels hold a code that ``marks`` (same length, non-zero = marked)
-    marks, counted in the same pass, or 0 without ``marks``."""
-    from gbuftools.kernels._gather import and_keep as kernel
+    code), or with ``overwrite`` ``valid[...] = keep[codes]`` whatever ``valid`` held (np.empty
+    will do); returns how many pixels hold a code that ``marks`` (same length, non-zero =
+    marked) marks, counted in the same pass, or 0 without ``marks``."""
+    from gbuftools.kernels._gather import and_keep, set_keep
+
+    kernel = set_keep if overwrite else and_keep
 
     codes = _codes_arg(codes)
     if valid.dtype != np.bool_ or not valid.flags.c_contiguous or valid.shape != codes.shape:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 from collections.abc import Iterator
+from typing import Any
 
 import numba
 import numpy as np
@@ -225,47 +226,43 @@ for _i in range(64):
 
 
 @njit(**NJIT)
-def _lut_block(codes: tuple[NDArray[np.uint16], ...], luts: NDArray[np.uint64], full: np.uint64,
-               valid_blk: NDArray[np.bool_], box_class: NDArray[np.int32], s: int, e: int,
-               mask: NDArray[np.uint64], pred: NDArray[np.int32], marks: NDArray[np.uint64],
-               flag_word: np.uint64, flagged: NDArray[np.int64]) -> None:
-    """pred[:e - s] = the class index of pixels s..e: the lowest set bit of the AND of
-    their table words (first box wins), 0 where none is set or the pixel is not valid.
-    When ``flag_word`` is not 0 (one spare bit of the table words, set for codes the
-    decoder must look at), ``flagged[0]`` also counts the pixels where any channel's code
-    carries it: the OR of the same words the AND reads, so no extra load."""
+def _lut_mask(codes: tuple[NDArray[np.uint16], ...], luts: NDArray[np.uint64], full: np.uint64,
+              valid_blk: NDArray[np.bool_], s: int, e: int, mask: NDArray[np.uint64], flag_word: np.uint64) -> None:
+    """mask[:e - s] = the AND of pixels s..e's table words, all-ones to start where valid.
+
+    ``flag_word`` (0, or one spare bit of the table words) is set in the tables for codes
+    the decoder must look at *not* (the caller inverts it): the same AND then leaves it
+    clear exactly where some channel's code carries the mark, so no second accumulator
+    is needed. An invalid pixel starts from the flag bit alone: it matches no box but is
+    still checked."""
     m = e - s
-    empty = full ^ full
     for j in range(m):
-        mask[j] = full if valid_blk[j] else empty
+        mask[j] = full if valid_blk[j] else flag_word
     # A homogeneous tuple is indexed at run time, so one loop serves any count.
-    check = flag_word != empty
-    if check:
-        for j in range(m):
-            marks[j] = empty
     for c in range(len(codes)):
         row = codes[c][s:e]
         table = luts[c]
-        if check:
-            for j in range(m):
-                w = table[row[j]]
-                mask[j] &= w
-                marks[j] |= w
-        else:
-            for j in range(m):
-                mask[j] &= table[row[j]]
-    if check:
-        keep = ~flag_word
-        n = 0
         for j in range(m):
-            n += (marks[j] & flag_word) != empty
-            mask[j] &= keep  # the spare bit is no box
-        flagged[0] += n
+            mask[j] &= table[row[j]]
+
+
+@njit(**NJIT)
+def _lut_pred(mask: NDArray[np.uint64], box_class: NDArray[np.int32], m: int, pred: NDArray[np.int32],
+              flag_word: np.uint64) -> int:
+    """pred[:m] = the class index of each mask (its lowest box bit: first box wins, 0 for
+    none); returns how many masks have the flag bit clear (a marked code)."""
+    empty = flag_word ^ flag_word
+    n = 0
+    if flag_word != empty:
+        for j in range(m):
+            n += (mask[j] & flag_word) == empty
+    keep = ~flag_word
     for j in range(m):
-        w = np.uint64(mask[j])
+        w = np.uint64(mask[j] & keep)
         low = w & (~w + np.uint64(1))
         b = _DEBRUIJN_INDEX[(low * _DEBRUIJN) >> np.uint64(58)]
         pred[j] = box_class[b] if w != 0 else 0
+    return n
 
 
 @njit(**PARALLEL_NJIT)
@@ -275,10 +272,12 @@ def lut_planes_kernel(
     full: np.uint64,
     valid: NDArray[np.bool_],
     box_class: NDArray[np.int32],
+    first: NDArray[np.int32],
+    word_labels: NDArray[np.uint16],
     class_ids: NDArray[np.uint16],
     gt: NDArray[np.int32],
     gt_codes: NDArray[np.uint8],
-    gt_table: NDArray[np.int32],
+    gt_cells: NDArray[np.int32],
     labels: NDArray[np.uint16],
     conf_parts: NDArray[np.int64],
     flag_word: np.uint64,
@@ -293,17 +292,21 @@ def lut_planes_kernel(
     ``codes`` is a tuple of per-channel code arrays (all uint8 or all uint16), as a
     reader returns them, so no (C, N) copy is made; ``luts`` is (C, L) of the narrowest
     unsigned type that holds a bit per box (uint8 for up to 8 boxes: eight times less
-    table to keep in cache), ``full`` its all-ones word. Truth is ``gt`` (class indices)
-    or, when ``gt`` is empty and ``gt_codes`` is not, ``gt_table[gt_codes]``: the stored
-    codes of an id channel and the class of every code, so no index array is made.
-    With a ``flag_word`` (a spare bit of the table words), chunk t counts into
-    ``flag_parts[t, 0]`` the pixels where a channel's code carries it (see
-    :func:`_lut_block`). Compiled on first use for each channel count, code type and word
-    type, then cached."""
+    table to keep in cache), ``full`` its all-ones word, its ``flag_word`` bit inverted
+    (see :func:`_lut_mask`). For 8-bit words ``first`` and ``word_labels`` give the class
+    index and the label id of every word, one load each instead of a bit search (empty
+    for wider words). Truth is ``gt`` (class indices) or, when ``gt`` is empty and
+    ``gt_codes`` is not, the stored codes of an id channel with ``gt_cells``, the first
+    histogram cell of every code's class (truth index times the class count; the first
+    ignored cell for -1), so no index array is made. Chunk t counts into
+    ``flag_parts[t, 0]`` the pixels where a channel's code carries the flag. Compiled on
+    first use for each channel count, code type and word type, then cached."""
     n = labels.shape[0]
     n_classes = class_ids.shape[0]
     ignored_cell = n_classes * n_classes
     by_code = gt.shape[0] == 0 and gt_codes.shape[0] > 0
+    by_word = by_code and first.shape[0] > 0
+    empty = flag_word ^ flag_word
     for t in prange(n_chunks):
         start, stop = span(t, n, n_chunks)
         hist = conf_parts[t]
@@ -311,19 +314,35 @@ def lut_planes_kernel(
         pred = np.empty(_BLOCK, np.int32)
         slot = np.empty(_BLOCK, np.int64)
         truth = np.empty(_BLOCK, np.int32)
-        marks = np.empty(_BLOCK, luts.dtype)
+        flagged = 0
         for s in range(start, stop, _BLOCK):
             e = min(s + _BLOCK, stop)
-            _lut_block(codes, luts, full, valid[s:e], box_class, s, e, mask, pred, marks, flag_word,
-                       flag_parts[t])
+            m = e - s
+            _lut_mask(codes, luts, full, valid[s:e], s, e, mask, flag_word)
+            if by_word:
+                # The common case in one loop of table loads: label, flag and histogram cell
+                # per pixel, with no branch, multiply or bit search. Without a flag bit the
+                # count is of every pixel, and the caller ignores it.
+                gc = gt_codes[s:e]
+                labels_blk = labels[s:e]
+                for j in range(m):
+                    w = mask[j]
+                    flagged += (w & flag_word) == empty
+                    labels_blk[j] = word_labels[w]
+                    hist[(gt_cells[gc[j]] + first[w]) * N_SUB + (j & (N_SUB - 1))] += 1
+                continue
+            flagged += _lut_pred(mask, box_class, m, pred, flag_word)
             if by_code:
                 gc = gt_codes[s:e]
-                for j in range(e - s):
-                    truth[j] = gt_table[gc[j]]
+                for j in range(m):
+                    # gt_cells holds truth * K: back to the index _emit_block expects.
+                    c = gt_cells[gc[j]]
+                    truth[j] = c // n_classes if c < ignored_cell else -1
                 gt_blk = truth
             else:
                 gt_blk = gt[s:e] if score else gt
-            _emit_block(pred, class_ids, labels[s:e], gt_blk, hist, slot, e - s, score, n_classes, ignored_cell)
+            _emit_block(pred, class_ids, labels[s:e], gt_blk, hist, slot, m, score, n_classes, ignored_cell)
+        flag_parts[t, 0] += flagged
 
 
 def run_lut_planes(
@@ -346,18 +365,47 @@ def run_lut_planes(
     conf_parts = _confusion_parts(n_classes, n_chunks, score)
     if gt is None:
         gt = _readonly_empty(np.int32)
-    if gt_codes is None:
-        gt_codes, gt_table = _readonly_empty(np.uint8), _readonly_empty(np.int32)
+    if gt_codes is None or gt_table is None:
+        gt_codes, gt_cells = _readonly_empty(np.uint8), _readonly_empty(np.int32)
+    else:
+        gt_cells = _readonly(np.where(gt_table >= 0, gt_table * np.int32(n_classes),
+                                      np.int32(n_classes * n_classes)).astype(np.int32))
     full = luts.dtype.type(np.iinfo(luts.dtype).max)
     flag_word = luts.dtype.type(0 if flag_bit is None else 1 << flag_bit)
+    if flag_bit is not None:
+        luts = _readonly(luts ^ flag_word)
+    if luts.dtype == np.uint8:
+        first = _first_class(box_class)
+        word_labels = _readonly(class_ids[first])
+        first = _readonly(first)
+    else:
+        first, word_labels = _readonly_empty(np.int32), _readonly_empty(np.uint16)
     flag_parts = np.zeros((n_chunks, 1), np.int64)
     with threads(n_chunks):
-        lut_planes_kernel(codes, luts, full, valid, box_class, class_ids, gt, gt_codes, gt_table, labels,
-                          conf_parts, flag_word, flag_parts, n_chunks, score)
+        lut_planes_kernel(codes, luts, full, valid, box_class, first, word_labels, class_ids, gt, gt_codes, gt_cells,
+                          labels, conf_parts, flag_word, flag_parts, n_chunks, score)
     flagged = None if flag_bit is None else int(flag_parts.sum())
     if not score:
         return labels, None, None, flagged
     return labels, _sum_confusion(conf_parts, n_classes), _ignored(conf_parts, n_classes), flagged
+
+
+def _first_class(box_class: NDArray[np.int32]) -> NDArray[np.int32]:
+    """The class index of every 8-bit table word: that of its lowest box bit, 0 for none
+    (a flag bit above the boxes is no box)."""
+    words = np.arange(256)
+    boxes = words & ((1 << box_class.shape[0]) - 1)
+    out = np.zeros(256, np.int32)
+    hit = boxes != 0
+    lowest = np.log2(boxes[hit] & -boxes[hit]).astype(np.int64)
+    out[hit] = box_class[lowest]
+    return out
+
+
+def _readonly(a: NDArray[Any]) -> NDArray[Any]:
+    view = a.view()
+    view.flags.writeable = False
+    return view
 
 
 def default_thread_count() -> int:
@@ -395,12 +443,14 @@ def run_classify(
 
 
 def _confusion_parts(n_classes: int, n_chunks: int, score: bool) -> NDArray[np.int64]:
-    """Per-chunk histogram rows: K*K cells plus one for ignored pixels, N_SUB copies each.
+    """Per-chunk histogram rows: K*K cells plus K for ignored pixels, N_SUB copies each.
 
+    Ignored pixels go to cell K*K, or to K*K + prediction in the table kernel (which adds
+    the prediction to every truth's first cell without a branch); all K are summed.
     Each row is padded by whole 64-byte lines so two threads never write to one
     cache line (false sharing) at a row boundary.
     """
-    used = (n_classes * n_classes + 1) * N_SUB
+    used = (n_classes * n_classes + n_classes) * N_SUB
     row = (-(-used // 8) + 8) * 8 if score else 0
     return np.zeros((n_chunks, row), np.int64)
 
@@ -413,16 +463,16 @@ def _readonly_empty(dtype: type) -> NDArray[np.generic]:
 
 
 def _ignored(conf_parts: NDArray[np.int64], n_classes: int) -> int:
-    """Pixels counted into the ignored cell (truth -1), which the matrix leaves out."""
+    """Pixels counted into the ignored cells (truth -1), which the matrix leaves out."""
     cell = n_classes * n_classes
-    return int(conf_parts[:, cell * N_SUB:(cell + 1) * N_SUB].sum())
+    return int(conf_parts[:, cell * N_SUB:(cell + n_classes) * N_SUB].sum())
 
 
 def _sum_confusion(conf_parts: NDArray[np.int64], n_classes: int) -> NDArray[np.int64]:
     """Integer sums in a fixed order: exact and identical at any thread count."""
-    n_cells = n_classes * n_classes + 1
+    n_cells = n_classes * n_classes
     cells = conf_parts[:, :n_cells * N_SUB].reshape(conf_parts.shape[0], n_cells, N_SUB).sum(axis=(0, 2))
-    return cells[:-1].reshape(n_classes, n_classes)
+    return cells.reshape(n_classes, n_classes)
 
 
 @contextlib.contextmanager

@@ -98,6 +98,26 @@ def and_keep(valid: NDArray[np.bool_], codes: NDArray[np.uint16], table: NDArray
         marked[t] = count
 
 
+@njit([_keep_sig(types.uint16), _keep_sig(types.uint8)], **PARALLEL_NJIT)
+def set_keep(valid: NDArray[np.bool_], codes: NDArray[np.uint16], table: NDArray[np.uint8],
+             marked: NDArray[np.int64]) -> None:
+    """valid = bit 0 of table[codes], ignoring what ``valid`` held: :func:`and_keep` for the
+    first test of a mask, which then needs neither filling with True nor reading;
+    ``marked`` as there."""
+    n = valid.shape[0]
+    n_chunks = marked.shape[0]
+    for t in prange(n_chunks):
+        start, stop = span(t, n, n_chunks)
+        vs = valid[start:stop]
+        cs = codes[start:stop]
+        count = 0
+        for i in range(cs.shape[0]):
+            k = table[cs[i]]
+            vs[i] = (k & 1) != 0
+            count += k >> 1
+        marked[t] = count
+
+
 @njit([types.void(_ro(types.int32), _ro(c), _rw(types.int32), types.int64) for c in (types.uint16, types.uint8)],
       **PARALLEL_NJIT)
 def gather_int(table: NDArray[np.int32], codes: NDArray[np.uint16], out: NDArray[np.int32], n_chunks: int) -> None:

@@ -124,6 +124,11 @@ def test_flag_counts_and_keep_and_gather_int_match_numpy(dtype: type, threads: i
     # Marks are counted over every pixel (refusals hold anywhere), in the same pass.
     assert kernels.and_keep(out, codes, keep, flags, n_threads=threads) == int((flags[codes] != 0).sum())
     assert np.array_equal(out, valid & keep[codes])
+    # overwrite ignores what the mask held (here its negation), so np.empty will do.
+    out = ~valid
+    marked = kernels.and_keep(out, codes, keep, flags, overwrite=True, n_threads=threads)
+    assert marked == int((flags[codes] != 0).sum())
+    assert np.array_equal(out, keep[codes])
     table = rng.integers(-1, 7, n_codes).astype(np.int32)
     assert np.array_equal(kernels.gather_int(table, codes, n_threads=threads), table[codes])
 
@@ -163,6 +168,11 @@ def test_lut_over_separate_planes_matches_the_oracle(data: st.DataObject, n_chan
                                                gt_table[gt_codes], valid)
     assert np.array_equal(by_code.labels, labels) and np.array_equal(by_code.confusion, want)
     assert by_code.ignored == int((gt_table[gt_codes] < 0).sum())
+    # Narrow words (uint8 up to 8 boxes) take the kernel's per-word tables instead of the bit search.
+    narrow = kernels.classify_planes_lut(tuple(codes), kernels.narrow_luts(luts, n_boxes), valid, box_class,
+                                         class_ids, None, gt_codes=gt_codes, gt_table=gt_table, n_threads=threads)
+    assert np.array_equal(narrow.labels, labels) and np.array_equal(narrow.confusion, want)
+    assert narrow.ignored == by_code.ignored
 
 
 def test_coded_truth_is_checked() -> None:
@@ -231,6 +241,18 @@ def test_a_spare_table_bit_counts_marked_codes_and_is_no_box(n_boxes: int, threa
     flagged = kernels.classify_planes_lut(codes, kernels.narrow_luts(with_bit, n_boxes + 1), *args,
                                           flag_bit=n_boxes, n_threads=threads)
     assert np.array_equal(plain.labels, flagged.labels)
-    assert flagged.flagged == int(np.logical_or.reduce([marked[c][codes[c]] for c in range(3)]).sum()) > 0
+    n_marked = int(np.logical_or.reduce([marked[c][codes[c]] for c in range(3)]).sum())
+    assert flagged.flagged == n_marked > 0
+    # With coded truth too (per-word tables up to 7 boxes and the bit, the bit search above): the
+    # confusion and count of the class-index truth, the same marks.
+    gt_table = rng.integers(-1, 4, 256).astype(np.int32)
+    gt_codes = rng.integers(0, 256, (h, w)).astype(np.uint8)
+    want = kernels.classify_planes_lut(codes, kernels.narrow_luts(luts, n_boxes), *args[:3], gt_table[gt_codes],
+                                       n_threads=threads)
+    by_code = kernels.classify_planes_lut(codes, kernels.narrow_luts(with_bit, n_boxes + 1), *args[:3], None,
+                                          gt_codes=gt_codes, gt_table=gt_table, flag_bit=n_boxes, n_threads=threads)
+    assert np.array_equal(by_code.labels, plain.labels) and np.array_equal(by_code.confusion, want.confusion)
+    assert by_code.ignored == want.ignored == int((gt_table[gt_codes] < 0).sum())
+    assert by_code.flagged == n_marked
     with pytest.raises(ValueError, match="flag_bit"):
         kernels.classify_planes_lut(codes, kernels.narrow_luts(luts, n_boxes), *args, flag_bit=n_boxes - 1)
