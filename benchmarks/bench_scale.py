@@ -79,9 +79,9 @@ def main() -> int:
     rows, reports = [], []
     for jobs in (1, 2):
         report = base / f"report-{jobs}.json"
-        report.unlink(missing_ok=True)
+        # --overwrite: a folder kept from an earlier run holds its report and manifest.
         seconds, mb = measure([gbuf, "-q", "evaluate", str(folder), "-p", "unreal-gbuffer", "-r", str(RULES),
-                               "--jobs", str(jobs), "-o", str(report)])
+                               "--jobs", str(jobs), "-o", str(report), "--overwrite"])
         rows.append((jobs, seconds, mb))
         doc = json.loads(report.read_text())
         reports.append([f["confusion"] for f in doc["frames"]])
