@@ -247,21 +247,32 @@ def _lut_mask(codes: tuple[NDArray[np.uint16], ...], luts: NDArray[np.uint64], f
 
 
 @njit(**NJIT)
-def _lut_pred(mask: NDArray[np.uint64], box_class: NDArray[np.int32], m: int, pred: NDArray[np.int32],
-              flag_word: np.uint64) -> int:
+def _lut_pred(mask: NDArray[np.uint64], box_class: NDArray[np.int32], first: NDArray[np.int32], m: int,
+              pred: NDArray[np.int32], flag_word: np.uint64) -> int:
     """pred[:m] = the class index of each mask (its lowest box bit: first box wins, 0 for
-    none); returns how many masks have the flag bit clear (a marked code)."""
+    none); returns how many masks have the flag bit clear (a marked code). ``box_class``
+    has 65 entries, the last 0 (for no box). Branch-free: whether a pixel matches any box
+    is as random as the pixels, and a branch on it cost 8-10 ms a 1080p frame on one
+    thread when about half the pixels matched (4 boxes in bench_lut.py), against 2 ms
+    when nearly all or none did. 8-bit words take their class from ``first`` (one load);
+    wider ones from their lowest bit."""
     empty = flag_word ^ flag_word
     n = 0
     if flag_word != empty:
         for j in range(m):
             n += (mask[j] & flag_word) == empty
+    if first.shape[0] > 0:
+        for j in range(m):
+            pred[j] = first[mask[j]]
+        return n
     keep = ~flag_word
     for j in range(m):
         w = np.uint64(mask[j] & keep)
         low = w & (~w + np.uint64(1))
-        b = _DEBRUIJN_INDEX[(low * _DEBRUIJN) >> np.uint64(58)]
-        pred[j] = box_class[b] if w != 0 else 0
+        # For w == 0 the index is 0, a real box: its class is loaded and not used.
+        # w == 0 indexes the 65th entry rather than selecting 0: LLVM turns a select fed by a
+        # load into a branch.
+        pred[j] = box_class[_DEBRUIJN_INDEX[(low * _DEBRUIJN) >> np.uint64(58)] + 64 * np.int64(w == 0)]
     return n
 
 
@@ -331,7 +342,7 @@ def lut_planes_kernel(
                     labels_blk[j] = word_labels[w]
                     hist[(gt_cells[gc[j]] + first[w]) * N_SUB + (j & (N_SUB - 1))] += 1
                 continue
-            flagged += _lut_pred(mask, box_class, m, pred, flag_word)
+            flagged += _lut_pred(mask, box_class, first, m, pred, flag_word)
             if by_code:
                 gc = gt_codes[s:e]
                 for j in range(m):
@@ -382,12 +393,19 @@ def run_lut_planes(
         first, word_labels = _readonly_empty(np.int32), _readonly_empty(np.uint16)
     flag_parts = np.zeros((n_chunks, 1), np.int64)
     with threads(n_chunks):
-        lut_planes_kernel(codes, luts, full, valid, box_class, first, word_labels, class_ids, gt, gt_codes, gt_cells,
-                          labels, conf_parts, flag_word, flag_parts, n_chunks, score)
+        lut_planes_kernel(codes, luts, full, valid, _with_no_box(box_class), first, word_labels, class_ids, gt,
+                          gt_codes, gt_cells, labels, conf_parts, flag_word, flag_parts, n_chunks, score)
     flagged = None if flag_bit is None else int(flag_parts.sum())
     if not score:
         return labels, None, None, flagged
     return labels, _sum_confusion(conf_parts, n_classes), _ignored(conf_parts, n_classes), flagged
+
+
+def _with_no_box(box_class: NDArray[np.int32]) -> NDArray[np.int32]:
+    """``box_class`` in 65 entries, the rest 0: index 64 is "no box" (see :func:`_lut_pred`)."""
+    out = np.zeros(65, np.int32)
+    out[:box_class.shape[0]] = box_class
+    return _readonly(out)
 
 
 def _first_class(box_class: NDArray[np.int32]) -> NDArray[np.int32]:
