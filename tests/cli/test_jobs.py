@@ -10,6 +10,7 @@ import shutil
 import subprocess
 import sys
 import time
+import tomllib
 from collections.abc import Callable
 from pathlib import Path
 
@@ -177,3 +178,16 @@ def test_worker_queue_holds_a_few_frames_per_worker_however_long_the_capture() -
         assert list(itertools.islice(gen, 10)) == list(range(10))
         gen.close()
     assert pool.submitted <= 14 and pool.ran <= 14
+
+
+def test_fit_scores_and_rules_are_the_same_at_any_jobs(tmp_path: Path) -> None:
+    # fit's scoring of the train and held-out frames runs in worker processes; sampling and the
+    # fit stay in this process, so the rules and every score are equal.
+    from gbuftools.fit import fit_rules
+
+    runs = [fit_rules(GBUFFER, profile="unreal-gbuffer", gt="stencil", classes=[("foliage", (1, 2)), ("metal", (3,))],
+                      jobs=jobs) for jobs in (1, 2)]
+    # The rules' text differs only in its header's timestamp.
+    assert [tomllib.loads(r.text) for r in runs[:1]] == [tomllib.loads(r.text) for r in runs[1:]]
+    assert {k: v.counts.tolist() for k, v in runs[0].scores.items() if v is not None} == \
+        {k: v.counts.tolist() for k, v in runs[1].scores.items() if v is not None}
