@@ -637,6 +637,14 @@ def _remove_stale(dest: _Folder | _Url, old: dict[str, Any] | None, new: dict[st
         return
     keep = {rel for f in new["frames"] for rel in f["files"]} | set(new["aggregates"]) | {MANIFEST}
     listed = {rel for f in old.get("frames", []) for rel in f.get("files", {})} | set(old.get("aggregates", {}))
+    # Every file is tried: one left now is listed by no manifest, and no later run would remove it.
+    failures = []
     for rel in sorted(listed - keep):
         if _plain(rel):
-            dest.remove(rel)
+            try:
+                dest.remove(rel)
+            except OutputError as err:
+                failures.append(str(err))
+    if failures:
+        raise OutputError(f"the export is complete and published, but {len(failures)} file(s) of the previous "
+                          f"export could not be removed: {'; '.join(failures)}")

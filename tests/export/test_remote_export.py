@@ -300,3 +300,35 @@ except OutputError as err:
     assert out.returncode == 3, out.stderr
     assert out.stdout.startswith("memory:///gbuf-efbig/ds: cannot stage the export on local disk ("), out.stdout
     assert "set TMPDIR" in out.stdout
+
+
+class UndeletableImage(MemoryFileSystem):
+    """fsspec's memory file system that refuses to delete frame0000's image, as a store whose
+    delete permission was withdrawn would."""
+
+    protocol = ("gbuf-norm",)
+
+    @classmethod
+    def _strip_protocol(cls, path: Any) -> Any:
+        return super()._strip_protocol(str(path).removeprefix("gbuf-norm://"))
+
+    def rm_file(self, path: str) -> None:
+        if str(path).endswith("images/frame0000.png"):
+            raise PermissionError(errno.EACCES, "Access Denied")
+        super().rm_file(path)
+
+
+def test_stale_files_that_cannot_be_removed_are_all_tried_and_named(tmp_path: Path, memory: str) -> None:
+    # Two frames leave the capture: every one of their files is tried, so the one the store
+    # refuses is the only one left, and the error says the new export itself is complete.
+    fsspec.register_implementation("gbuf-norm", UndeletableImage, clobber=True)
+    url = f"{memory}/ds".replace("memory://", "gbuf-norm://")
+    run(CAPTURE, url, "ids")
+    fewer = tmp_path / "cap"
+    shutil.copytree(CAPTURE / "frame0024", fewer / "frame0024")
+    with pytest.raises(OutputError, match=r"the export is complete and published, but 1 file\(s\) of the previous"):
+        run(fewer, url, "ids", overwrite=True)
+    left = url_files(f"{memory}/ds")
+    assert sorted(n for n in left if n.endswith(".png")) == ["ids/frame0024.png", "images/frame0000.png",
+                                                             "images/frame0024.png"]
+    assert [f["id"] for f in json.loads(left["export.json"])["frames"]] == ["frame0024"]
