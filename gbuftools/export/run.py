@@ -320,10 +320,15 @@ class _Url:
         import concurrent.futures
 
         pool = concurrent.futures.ThreadPoolExecutor(_URL_THREADS)
+        done = 0
         try:
             # A few uploads queued at a time: an export of 100 000 frames has ~10^6 files.
             for _ in ordered_window(pool, lambda i: self.remote.publish(names[i]), len(names), 2 * _URL_THREADS):
-                pass
+                done += 1
+        except OutputError as err:
+            raise OutputError(f"{err} ({done} of {len(names)} file(s) were uploaded before it; export.json was not: "
+                              "the URL keeps the previous export's, some of whose files may now be replaced; "
+                              "--resume redoes the frames whose files do not match it)") from err
         finally:
             # After a failed upload the others not started are not worth starting.
             pool.shutdown(cancel_futures=True)

@@ -200,7 +200,8 @@ def test_a_failed_upload_publishes_no_export_json(memory: str) -> None:
     fsspec.register_implementation("gbuf-failput", FailingUploads, clobber=True)
     url = f"{memory}/ds".replace("memory://", "gbuf-failput://")
     with pytest.raises(OutputError,
-                       match=rf"^{re.escape(url)}/coco/instances\.json: cannot upload: Connection reset by peer$"):
+                       match=rf"^{re.escape(url)}/coco/instances\.json: cannot upload: Connection reset by peer "
+                             rf"\(\d+ of \d+ file\(s\) were uploaded before it; export\.json was not"):
         run(CAPTURE, url)
     # Whatever other files got there, export.json, which marks a complete export, did not, and no
     # temporary upload is left.
