@@ -71,6 +71,8 @@ class PathOrUrl(click.ParamType):
         from gbuftools.io.remote import is_url
 
         if isinstance(value, str) and is_url(value):
+            if not self._path.dir_okay and value.endswith("/"):
+                self.fail(f"{value}: expected the URL of a file, found one of a folder (it ends in '/')", param, ctx)
             return value
         return self._path.convert(value, param, ctx)  # type: ignore[no-any-return]
 

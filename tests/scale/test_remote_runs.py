@@ -424,6 +424,8 @@ def test_ci_reports_at_urls_html_junit_and_a_baseline_in_a_bucket(tmp_path: Path
     assert got["j.xml"] == (tmp_path / "j.xml").read_bytes()
     again = invoke(*args, "--html", f"{memory}/ci/r.html")
     assert again.exit_code == 3 and f"{memory}/ci/r.html: exists already" in again.stderr
+    folder = invoke(*args, "--junit", f"{memory}/ci/")
+    assert folder.exit_code == 2 and "expected the URL of a file, found one of a folder" in folder.stderr
     # compare: the baseline and the candidate at URLs, the JUnit report too.
     fs, root = fsspec.core.url_to_fs(f"{memory}/ci")
     fs.pipe_file(f"{root}/base.json", (tmp_path / "r.json").read_bytes())
