@@ -172,12 +172,13 @@ class Capture:
         root = os.path.normpath(self.path)
         for target in raw.values():
             for key, value in target.attributes.items():
-                if not (key.startswith("cryptomatte/") and key.endswith("/manif_file") and value) or \
-                        Path(value).is_absolute():
+                if not (key.startswith("cryptomatte/") and key.endswith("/manif_file") and value):
                     continue
                 rel = os.path.relpath(os.path.normpath(target.path.parent / value), root)
-                if rel.startswith(".."):
-                    continue
+                if Path(value).is_absolute() or rel == ".." or rel.startswith("../"):
+                    # It would name a file of this machine, next to the copies, not of the capture.
+                    raise CaptureError(f"{self._shown(target.path)}: {key} {value!r} names a file outside the "
+                                       f"capture at {self.source}; a sidecar manifest must be inside it")
                 with contextlib.suppress(CaptureError):
                     self.fetch_more(Path(rel).as_posix())
 
@@ -476,7 +477,7 @@ def evaluate_dir(path: str | Path, *, profile: Profile | str, rules: RuleSet, gt
                 else:
                     if fail_fast:
                         raise error
-                    log.warning("frame %s failed: %s", frame_id, error)
+                    log.warning("frame %s failed: %s", frame_id, shown(str(error)))
                     failed.append((frame_id, shown(str(error))))
                 if progress:
                     progress(frame_id)
@@ -490,7 +491,8 @@ def evaluate_dir(path: str | Path, *, profile: Profile | str, rules: RuleSet, gt
                     contextlib.nullcontext((parent, None)) as (folder, remote):
                 state, _, _ = _run_frames(cap, folder / name, run, ("score", rules, gt, boundary_tolerance, True),
                                           gt=gt, overwrite=overwrite, resume=resume, fail_fast=fail_fast,
-                                          progress=progress, jobs=jobs, scheduler=scheduler, out=remote)
+                                          progress=progress, jobs=jobs, scheduler=scheduler, out=remote,
+                                          rename=shown)
             for frame in cap.frames:
                 record = state.frames[frame.frame_id]
                 if record["status"] == "done":
@@ -779,7 +781,11 @@ def _stage_and_publish(target: PublishTarget, frame_id: str,
             for name in outputs:
                 out.publish(name)
         except OutputError as err:
-            raise reworded(err, str(err).replace(str(out.staging), target.url.rstrip("/"))) from err
+            if str(out.staging.parent) in str(err) and "cannot upload" not in str(err):
+                # _stage names the file under the staging folder's parent, on this worker's disk.
+                raise OutputError(f"{target.url}: a cluster worker cannot stage frame {frame_id} on its local disk "
+                                  f"({err}): free space there or set TMPDIR on the workers") from err
+            raise
     return outputs
 
 
@@ -1004,8 +1010,15 @@ def _remote_frame_unchanged(cap: Capture, frame: FrameFiles, recorded: Mapping[s
                             gt: Path | None) -> dict[str, dict[str, Any]] | None:
     """inputs_unchanged for a URL capture's frame: its files by the listing's versions, its label image locally."""
     in_store = {k: v for k, v in recorded.items() if "version" in v}
-    # The files a frame's read needs, and those its decode fetched besides (sidecar manifests).
+    # The files a frame's read needs, and those its decode fetched besides (sidecar manifests),
+    # which may lie deeper than the listing goes: those are asked for one by one.
     names = list(dict.fromkeys([*cap.input_names(frame, image=False), *in_store]))
+    unlisted = [n for n in names if n not in listed]
+    if unlisted:
+        try:
+            listed = {**listed, **cap.remote.stat(unlisted)}
+        except CaptureError:
+            return None
     now = _remote_inputs_unchanged(in_store, names, listed)
     labels = []
     if gt is not None:
@@ -1058,8 +1071,8 @@ def _run_frames(cap: Capture, manifest: Path, run: dict[str, Any], job: tuple[An
                 files: Callable[[FrameFiles], list[str]] | None = None, aggregates: Mapping[str, bytes] | None = None,
                 gt: Path | None = None, overwrite: bool, resume: bool, fail_fast: bool,
                 progress: Progress | None, jobs: int | None,
-                scheduler: str | None = None,
-                out: RemoteOutput | None = None) -> tuple[RunState, list[tuple[str, str]], tuple[str, ...]]:
+                scheduler: str | None = None, out: RemoteOutput | None = None,
+                rename: Callable[[str], str] = str) -> tuple[RunState, list[tuple[str, str]], tuple[str, ...]]:
     """Run a job over the frames, committing each as it comes: its files move from staging into
     the manifest's folder and its record is appended to the journal, in frame order. At the end
     (or on an error or signal, as far as the disk allows) the journal is compacted into the
@@ -1070,10 +1083,14 @@ def _run_frames(cap: Capture, manifest: Path, run: dict[str, Any], job: tuple[An
     With ``out`` (an output at a URL) ``manifest`` and the journal are in ``out.work``: each
     committed file is published from ``out.staging`` as it comes, the manifest at the start, at
     the end and when the run stops, and the journal's new records every CHECKPOINT_SECONDS as a
-    segment (see :class:`_Segments`), so that ``resume`` also finishes a run that was SIGKILLed."""
+    segment (see :class:`_Segments`), so that ``resume`` also finishes a run that was SIGKILLed.
+    ``rename`` rewrites a failed frame's message before it is logged and recorded (label images
+    read from local copies of a URL are named by the URL)."""
     if overwrite and resume:
         raise OutputError(f"{out.url if out else manifest.parent}: overwrite and resume exclude each other: "
                           "overwrite redoes every frame, resume keeps the frames already done")
+    if out is not None:
+        _checkpoint_seconds()  # a bad value is refused before anything is written
     folder, journal_path = manifest.parent, journal_for(manifest)
     frame_files = files or (lambda frame: [])
     aggregates = dict(aggregates or {})
@@ -1151,7 +1168,7 @@ def _run_frames(cap: Capture, manifest: Path, run: dict[str, Any], job: tuple[An
         todo = dataclasses.replace(cap, frames=tuple(f for f in cap.frames if f.frame_id not in kept))
         # A cluster's workers cannot write into this machine's staging folder of a URL output.
         where_to: Path | PublishTarget = staging
-        if out is not None and scheduler is not None:
+        if out is not None and scheduler is not None and files is not None:
             from gbuftools.io.remote import PublishTarget
 
             if out.url.lower().startswith("memory://"):
@@ -1171,9 +1188,11 @@ def _run_frames(cap: Capture, manifest: Path, run: dict[str, Any], job: tuple[An
                 if error is not None:
                     if fail_fast:
                         raise error
-                    log.warning("frame %s failed: %s", frame_id, error)
-                    failed.append((frame_id, str(error)))
-                    record: dict[str, Any] = {"frame": frame_id, "status": "failed", "error": str(error)}
+                    # A message may name local copies (label images mirrored from a URL): named as given.
+                    text = rename(str(error))
+                    log.warning("frame %s failed: %s", frame_id, text)
+                    failed.append((frame_id, text))
+                    record: dict[str, Any] = {"frame": frame_id, "status": "failed", "error": text}
                     for name in frame_files(by_id[frame_id]):
                         with contextlib.suppress(FileNotFoundError):
                             (staging / name).unlink()
@@ -1259,10 +1278,15 @@ def _checkpoint_seconds() -> float:
     """``GBUFTOOLS_CHECKPOINT_SECONDS``, else CHECKPOINT_SECONDS: a shorter wait loses less of a
     SIGKILLed run (a preempted spot instance) for an upload per wait."""
     value = os.environ.get("GBUFTOOLS_CHECKPOINT_SECONDS", "")
+    if not value:
+        return CHECKPOINT_SECONDS
     try:
-        return max(0.0, float(value)) if value else CHECKPOINT_SECONDS
+        seconds = float(value)
     except ValueError:
-        raise OutputError(f"GBUFTOOLS_CHECKPOINT_SECONDS: expected a number of seconds, found {value!r}") from None
+        seconds = -1.0
+    if not 0.0 <= seconds < float("inf"):
+        raise OutputError(f"GBUFTOOLS_CHECKPOINT_SECONDS: expected a number of seconds >= 0, found {value!r}")
+    return seconds
 
 
 class _Segments:

@@ -117,10 +117,11 @@ def _collect(cap: Capture, frames: Sequence[str], truth: RuleSet, refs: tuple[st
         try:
             frame = cap.read(by_id[fid])
             t = frame_truth(frame, truth, gt_dir)
+            values = planes(frame, refs)  # a pass the frame lacks is its failure too
         except CaptureError as err:
             _failed(failed, fid, err, fail_fast)
             continue
-        v, y, w, counts = sample_frame(planes(frame, refs), frame.valid, t, n_classes=n_classes,
+        v, y, w, counts = sample_frame(values, frame.valid, t, n_classes=n_classes,
                                        per_class=per_class, rng=rng)
         vals.append(v)
         tru.append(y)
@@ -309,7 +310,8 @@ def fit_rules(path: str | Path, *, profile: Profile | str, classes: Sequence[tup
                "holdout": holdout if holdout_frames is None else None, "holdout_frames": holdout_frames,
                "seed": seed, "max_samples": max_samples, "max_leaves": max_leaves, "min_leaf": min_leaf,
                "method": method, "truth": f"channel {gt}" if gt else f"label images {label_dir}"}
-    notes += [f"frame {fid} was left out: {error}" for fid, error in failed.items()]
+    # One line each: the notes become comment lines of the rules file.
+    notes += [f"frame {fid} was left out: {' '.join(error.split())}" for fid, error in failed.items()]
     train, held = [f for f in train if f not in failed], [f for f in held if f not in failed]
     header = _header(path, prof, cap, train, held, options, sample_counts, grids, scores, rules, notes)
     text = rules_text(rules_id=rules_id, description=description, classes=cdicts, ground_truth=ground_truth,

@@ -28,6 +28,7 @@ sees the old file or the whole new one, never part of one:
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import os
 import posixpath
@@ -354,8 +355,12 @@ class RemoteCapture:
         try:
             def get(rel: str) -> Path:
                 local = tmp.joinpath(*rel.split("/"))
-                local.parent.mkdir(parents=True, exist_ok=True)
                 part = local.with_name(f".{local.stem}.{secrets.token_hex(4)}.part{local.suffix}")
+                try:
+                    local.parent.mkdir(parents=True, exist_ok=True)
+                except OSError as err:
+                    # A name another file of the frame is a folder of (frame0000.exr/x.json), or too long.
+                    raise CaptureError(f"{self.where(rel)}: cannot make its local copy: {_reason(err)}") from err
                 try:
                     fs.get_file(_join(root, rel), str(part))
                     part.replace(local)
@@ -648,50 +653,77 @@ def mirror_folder(url: str, suffixes: tuple[str, ...], *, storage_options: Mappi
 
     Each call lists the URL once and downloads only the files whose size or version token differ
     from the last call's (all of them the first time, or when the store gives no version), each to
-    a temporary name then renamed; files gone from the URL are removed. A file kept keeps its
-    mtime, so a run manifest that recorded it finds it unchanged, and the folder's path is the
-    same on every call, so a resumed run keys its files as the first did."""
+    a temporary name then renamed; files gone from the URL are removed, recorded or not (a call
+    cut short leaves files it never recorded). A file kept keeps its mtime, so a run manifest that
+    recorded it finds it unchanged, and the folder's path is the same on every call, so a resumed
+    run keys its files as the first did. Calls on one cache hold a lock from the listing to the
+    record: two runs interleaving could otherwise leave an old copy under a new record for good."""
+    try:
+        import fcntl
+    except ImportError:  # not POSIX: calls are not serialised
+        fcntl = None  # type: ignore[assignment]
+
     fs, root = open_fs(url, storage_options=storage_options)
-    found = list_capture_facts(url, storage_options=storage_options, what="ground-truth folder")
-    listed = {rel: facts for rel, facts in found.items() if "/" not in rel and rel.lower().endswith(suffixes)}
     digest = hasher()
     digest.update(url.rstrip("/").encode())
     dest = (cache or cache_root()) / "folders" / digest.hexdigest()[:32]
     record_path = dest / _MIRROR_RECORD
+
+    def local_failure(err: OSError) -> CaptureError:
+        return CaptureError(f"{url}: cannot keep its local copy in {dest}: {err.strerror or err} "
+                            "(set GBUFTOOLS_CACHE_DIR to another folder)")
+
     try:
         dest.mkdir(parents=True, exist_ok=True)
+        lock = (dest.parent / f"{dest.name}.lock").open("a")
+    except OSError as err:
+        raise local_failure(err) from err
+    with lock:
+        if fcntl is not None:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+        found = list_capture_facts(url, storage_options=storage_options, what="ground-truth folder")
+        listed = {rel: facts for rel, facts in found.items() if "/" not in rel and rel.lower().endswith(suffixes)}
         try:
             record = json.loads(record_path.read_text(encoding="utf-8"))
         except (FileNotFoundError, ValueError):
             record = {}
-        for rel, facts in listed.items():
-            local = dest / rel
-            if facts["version"] is not None and record.get(rel) == facts and local.is_file():
-                continue
-            part = dest / f".{rel}.{secrets.token_hex(4)}.part"
-            try:
-                fs.get_file(_join(root, rel), str(part))
-                part.replace(local)
-            except OSError as err:
-                part.unlink(missing_ok=True)
-                if isinstance(err, FileNotFoundError):
-                    raise CaptureError(f"{_where(url, rel)}: file not found (it went while being copied)") from err
-                raise
-            except Exception as err:
-                part.unlink(missing_ok=True)
-                raise CaptureError(f"{_where(url, rel)}: cannot download: {_reason(err)}") from err
-            record[rel] = facts
-        for rel in [r for r in record if r not in listed]:
-            (dest / rel).unlink(missing_ok=True)
-            del record[rel]
-        part = dest / f".{_MIRROR_RECORD}.{secrets.token_hex(4)}.part"
-        part.write_text(json.dumps(record, sort_keys=True), encoding="utf-8")
-        part.replace(record_path)
-    except CaptureError:
-        raise
-    except OSError as err:
-        raise CaptureError(f"{url}: cannot keep its local copy in {dest}: {err.strerror or err} "
-                           "(set GBUFTOOLS_CACHE_DIR to another folder)") from err
+        except OSError as err:
+            raise local_failure(err) from err
+        try:
+            for rel, facts in listed.items():
+                local = dest / rel
+                if facts["version"] is not None and record.get(rel) == facts and local.is_file():
+                    continue
+                record.pop(rel, None)
+                part = dest / f".{rel}.{secrets.token_hex(4)}.part"
+                try:
+                    fs.get_file(_join(root, rel), str(part))
+                    part.replace(local)
+                except Exception as err:
+                    with contextlib.suppress(OSError):
+                        part.unlink(missing_ok=True)
+                    if isinstance(err, OSError) and (err.errno in (errno.ENOSPC, errno.EDQUOT, errno.EROFS) or
+                                                     err.filename in (str(part), str(local))):
+                        raise local_failure(err) from err
+                    if isinstance(err, FileNotFoundError):
+                        raise CaptureError(f"{_where(url, rel)}: file not found (it went while being copied)") from err
+                    raise CaptureError(f"{_where(url, rel)}: cannot download: {_reason(err)}") from err
+                record[rel] = facts
+            for path in dest.iterdir():
+                if path.name not in listed and not path.name.startswith(".") and \
+                        path.name.lower().endswith(suffixes):
+                    path.unlink(missing_ok=True)
+            record = {rel: facts for rel, facts in record.items() if rel in listed}
+        except CaptureError:
+            raise  # an OSError too, and already says what failed
+        except OSError as err:
+            raise local_failure(err) from err
+        finally:
+            # What was downloaded stays recorded, so a call cut short is not redone whole.
+            with contextlib.suppress(OSError):
+                part = dest / f".{_MIRROR_RECORD}.{secrets.token_hex(4)}.part"
+                part.write_text(json.dumps(record, sort_keys=True), encoding="utf-8")
+                part.replace(record_path)
     return dest
 
 

@@ -230,3 +230,27 @@ def test_drift_gates_exit_one(fitted: tuple[Path, str], runner: CliRunner) -> No
     code, stdout, _ = run(runner, "drift", DUMP, *BASE, "--rules", out, "--by", "prediction", "--json")
     pred = json.loads(stdout)
     assert pred["by"] == "prediction" and all(c["outside"] == 0 for c in pred["classes"].values())
+
+
+def test_fit_leaves_out_a_training_frame_that_lacks_a_pass_it_reads(tmp_path: Path, runner: CliRunner) -> None:
+    # A Blender frame saved without its metallic AOV reads, but has no metallic: as a training
+    # frame it is left out like an unreadable one (exit 5), not the end of the fit.
+    from gbuftools.io import write_exr
+    from gbuftools.sample_dumps import DUMPS, write_truth_labels
+
+    gt = write_truth_labels(DUMPS["blender"], load_rules(ROOT / "examples" / "rules" / "sample_scene.toml"),
+                            tmp_path / "gt")
+    capture = tmp_path / "cap"
+    shutil.copytree(ROOT / "sample_dumps" / "blender", capture)
+    image = read_image_file(capture / "frame0024.exr")
+    write_exr(capture / "frame0024.exr", {k: v for k, v in image.channels.items() if "metallic" not in k},
+              dict(image.attributes))
+    code, stdout, err = run(runner, "fit", capture, "--profile", "blender", "--gt-dir", gt, "--class", "foliage=1",
+                            "--class", "metal=2", "--class", "crate=3", "--channels", "roughness,metallic",
+                            "--holdout-frames", "frame0012",
+                            "--json", "-o", tmp_path / "r.toml")
+    assert code == ExitCode.FRAMES_FAILED, err
+    doc = json.loads(stdout)
+    (failed,) = doc["failed_frames"]
+    assert failed["frame"] == "frame0024" and "metallic" in failed["error"]
+    assert doc["train_frames"] == ["frame0000"]

@@ -453,3 +453,14 @@ def test_a_frame_task_on_a_worker_of_another_version_is_refused() -> None:
 
     with pytest.raises(SchedulerError, match=r"runs gbuftools \S+, the run 0\.0\.1; install the same version"):
         _run({}, None, lambda *a: a, (), 0, "0.0.1")
+
+
+def test_an_evaluation_on_the_cluster_may_keep_its_manifest_in_memory(captures: dict[str, Path],
+                                                                      cluster: distributed.LocalCluster,
+                                                                      client: distributed.Client, memory: str) -> None:
+    # Scoring writes no file: the manifest is this process's to write, wherever it goes.
+    rules, profile = load_rules(RULES), load_profile("unreal-gbuffer")
+    local = evaluate_dir(captures["good"], profile=profile, rules=rules, jobs=1)
+    remote = evaluate_dir(captures["good"], profile=profile, rules=rules, manifest=f"{memory}/r.gbuf-manifest.json",
+                          scheduler=cluster.scheduler_address)
+    assert [f.confusion.counts.tolist() for f in remote.frames] == [f.confusion.counts.tolist() for f in local.frames]

@@ -363,17 +363,20 @@ def test_label_images_at_a_url_score_as_their_local_copy_and_resume(tmp_path: Pa
     assert cluster.exit_code == 3 and "label images at a URL are copied to this machine" in cluster.stderr
 
 
-def sidecar_capture(folder: Path) -> Path:
+def sidecar_capture(folder: Path, where: str = "manifests/{stem}_{key}.json", *, write: bool = True) -> Path:
     """The Blender sample dump with every Cryptomatte manifest moved from the header into a
-    sidecar file (``manif_file``), one per frame and layer in a ``manifests/`` folder."""
+    sidecar file (``manif_file``), one per frame and layer, named by ``where`` (and not written,
+    only named, unless ``write``)."""
     folder.mkdir()
     for exr in sorted((ROOT / "sample_dumps" / "blender").glob("*.exr")):
         image = read_image_file(exr)
         attrs = dict(image.attributes)
         for key in [k for k in attrs if k.endswith("/manifest")]:
-            side = f"manifests/{exr.stem}_{key.split('/')[1]}.json"
-            (folder / side).parent.mkdir(exist_ok=True)
-            (folder / side).write_text(attrs.pop(key), encoding="utf-8")
+            side = where.format(stem=exr.stem, key=key.split("/")[1])
+            text = attrs.pop(key)
+            if write:
+                (folder / side).parent.mkdir(parents=True, exist_ok=True)
+                (folder / side).write_text(text, encoding="utf-8")
             attrs[key.replace("/manifest", "/manif_file")] = side
         write_exr(folder / exr.name, dict(image.channels), attrs)
     return folder
@@ -435,3 +438,75 @@ def test_ci_reports_at_urls_html_junit_and_a_baseline_in_a_bucket(tmp_path: Path
     assert b'name="mean_iou"' in remote_files(f"{memory}/ci")["compare.xml"]
     missing = invoke("compare", f"{memory}/ci/none.json", f"{memory}/ci/r.json")
     assert missing.exit_code == 3 and f"{memory}/ci/none.json: cannot read the report" in missing.stderr
+
+
+def test_a_sidecar_two_folders_deep_is_checked_on_resume_and_kept(tmp_path: Path, memory: str) -> None:
+    # The listing goes one folder deep; a deeper sidecar is asked for by name, not taken as gone.
+    upload_tree(sidecar_capture(tmp_path / "cap", "manifests/v1/{stem}_{key}.json"), f"{memory}/cap")
+    prof, rules = load_profile("blender"), load_rules(ROOT / "examples" / "rules" / "blender_names.toml")
+    manifest = tmp_path / "r.gbuf-manifest.json"
+    got = evaluate_dir(f"{memory}/cap", profile=prof, rules=rules, manifest=manifest)
+    again = evaluate_dir(f"{memory}/cap", profile=prof, rules=rules, manifest=manifest, resume=True)
+    assert not got.failed and [f.timing for f in again.frames] == [f.timing for f in got.frames]
+
+
+@pytest.mark.parametrize(("where", "message"), [
+    ("../{stem}.json", "names a file outside the capture at"),
+    ("/tmp/{stem}.json", "names a file outside the capture at"),
+    ("{stem}.exr/x.json", "which cannot be read as"),
+], ids=["parent", "absolute", "under-a-file"])
+def test_a_sidecar_a_url_capture_cannot_hold_fails_its_frame(where: str, message: str, tmp_path: Path,
+                                                              memory: str) -> None:
+    # Never a file of this machine read in its place, never a traceback: the frame fails (exit 5).
+    upload_tree(sidecar_capture(tmp_path / "cap", where, write=False), f"{memory}/cap")
+    report = evaluate_dir(f"{memory}/cap", profile=load_profile("blender"),
+                          rules=load_rules(ROOT / "examples" / "rules" / "blender_names.toml"))
+    assert [f for f, _ in report.failed] == ["frame0000", "frame0012", "frame0024"] and not report.frames
+    assert all(message in error and error.startswith(f"{memory}/cap/") for _, error in report.failed)
+
+
+class _DroppingMemory(MemoryFileSystem):
+    """fsspec's memory file system whose downloads of frame0024's label fail, as a dropped connection would."""
+
+    protocol = ("gbuf-dropget",)
+
+    @classmethod
+    def _strip_protocol(cls, path: Any) -> Any:
+        return super()._strip_protocol(str(path).removeprefix("gbuf-dropget://"))
+
+    def get_file(self, rpath: str, lpath: str, *args: Any, **kwargs: Any) -> None:
+        if str(rpath).endswith("frame0024.png"):
+            raise ConnectionError(errno.ECONNRESET, "Connection reset by peer")
+        super().get_file(rpath, lpath, *args, **kwargs)
+
+
+def test_a_mirror_cut_short_names_the_url_and_leaves_no_stray_label(tmp_path: Path, memory: str,
+                                                                    monkeypatch: pytest.MonkeyPatch) -> None:
+    import fcntl
+    import threading
+
+    from gbuftools.io.remote import mirror_folder
+
+    monkeypatch.setenv("GBUFTOOLS_CACHE_DIR", str(tmp_path / "cache"))
+    gt = write_truth_labels(DUMPS["unreal-gbuffer"], load_rules(RULES), tmp_path / "gt")
+    upload_tree(gt, f"{memory}/gt")
+    fsspec.register_implementation("gbuf-dropget", _DroppingMemory, clobber=True)
+    url = f"{memory}/gt".replace("memory://", "gbuf-dropget://")
+    with pytest.raises(CaptureError, match=rf"^{url}/frame0024\.png: cannot download: .*Connection reset"):
+        mirror_folder(url, (".png",))
+    # frame0000's copy was made but the label then went from the URL: the next mirror removes it.
+    fs, root = fsspec.core.url_to_fs(f"{memory}/gt")
+    fs.rm_file(f"{root}/frame0000.png")
+    fs.rm_file(f"{root}/frame0024.png")
+    folder = mirror_folder(url, (".png",))
+    assert sorted(p.name for p in folder.iterdir() if not p.name.startswith(".")) == ["frame0012.png"]
+    # Mirrors of one URL take turns: one waits while another holds the folder's lock.
+    with (folder.parent / f"{folder.name}.lock").open("a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        done = threading.Event()
+        waiting = threading.Thread(target=lambda: (mirror_folder(url, (".png",)), done.set()))
+        waiting.start()
+        assert not done.wait(0.5)
+        fcntl.flock(lock, fcntl.LOCK_UN)
+    waiting.join(10)
+    assert done.is_set()
