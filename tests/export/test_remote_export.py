@@ -24,7 +24,6 @@ from typing import Any
 import fsspec
 import pytest
 from click.testing import CliRunner
-from fsspec.implementations.memory import MemoryFileSystem
 
 import gbuftools as gb
 from gbuftools.cli import cli
@@ -32,6 +31,7 @@ from gbuftools.errors import CaptureError, OutputError, OutputExistsError
 from gbuftools.export import export_dir
 from gbuftools.export.run import ExportResult
 from tests.conftest import EXAMPLE_RULES, SAMPLE_DUMPS
+from tests.remote_support import MemoryUnder
 
 CAPTURE = SAMPLE_DUMPS / "unreal-gbuffer"
 RULES = EXAMPLE_RULES / "sample_scene.toml"
@@ -181,14 +181,10 @@ def test_a_failed_run_leaves_the_url_as_it_was(tmp_path: Path, memory: str,
     assert url_files(url) == before
 
 
-class FailingUploads(MemoryFileSystem):
+class FailingUploads(MemoryUnder):
     """fsspec's memory file system whose uploads of COCO's JSON fail, as a dropped connection would."""
 
     protocol = ("gbuf-failput",)
-
-    @classmethod
-    def _strip_protocol(cls, path: Any) -> Any:
-        return super()._strip_protocol(str(path).removeprefix("gbuf-failput://"))
 
     def put_file(self, lpath: str, rpath: str, *args: Any, **kwargs: Any) -> None:
         if Path(lpath).name == "instances.json":
@@ -197,8 +193,7 @@ class FailingUploads(MemoryFileSystem):
 
 
 def test_a_failed_upload_publishes_no_export_json(memory: str) -> None:
-    fsspec.register_implementation("gbuf-failput", FailingUploads, clobber=True)
-    url = f"{memory}/ds".replace("memory://", "gbuf-failput://")
+    url = FailingUploads.url(f"{memory}/ds")
     with pytest.raises(OutputError,
                        match=rf"^{re.escape(url)}/coco/instances\.json: cannot upload: Connection reset by peer "
                              rf"\(\d+ of \d+ file\(s\) were uploaded before it; export\.json was not"):
@@ -303,15 +298,11 @@ except OutputError as err:
     assert "set TMPDIR" in out.stdout
 
 
-class UndeletableImage(MemoryFileSystem):
+class UndeletableImage(MemoryUnder):
     """fsspec's memory file system that refuses to delete frame0000's image, as a store whose
     delete permission was withdrawn would."""
 
     protocol = ("gbuf-norm",)
-
-    @classmethod
-    def _strip_protocol(cls, path: Any) -> Any:
-        return super()._strip_protocol(str(path).removeprefix("gbuf-norm://"))
 
     def rm_file(self, path: str) -> None:
         if str(path).endswith("images/frame0000.png"):
@@ -322,8 +313,7 @@ class UndeletableImage(MemoryFileSystem):
 def test_stale_files_that_cannot_be_removed_are_all_tried_and_named(tmp_path: Path, memory: str) -> None:
     # Two frames leave the capture: every one of their files is tried, so the one the store
     # refuses is the only one left, and the error says the new export itself is complete.
-    fsspec.register_implementation("gbuf-norm", UndeletableImage, clobber=True)
-    url = f"{memory}/ds".replace("memory://", "gbuf-norm://")
+    url = UndeletableImage.url(f"{memory}/ds")
     run(CAPTURE, url, "ids")
     fewer = tmp_path / "cap"
     shutil.copytree(CAPTURE / "frame0024", fewer / "frame0024")

@@ -18,7 +18,6 @@ import fsspec
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from fsspec.implementations.memory import MemoryFileSystem
 
 from gbuftools.cli import cli
 from gbuftools.errors import CaptureError
@@ -28,7 +27,7 @@ from gbuftools.pipeline import decode_dir, evaluate_dir, segment_dir
 from gbuftools.profiles import load_profile
 from gbuftools.rules import load_rules
 from gbuftools.sample_dumps import DUMPS, write_truth_labels
-from tests.remote_support import upload_tree
+from tests.remote_support import MemoryUnder, upload_tree
 
 ROOT = Path(__file__).resolve().parents[2]
 GBUFFER = ROOT / "sample_dumps" / "unreal-gbuffer"
@@ -294,14 +293,10 @@ def test_a_frame_whose_object_vanished_after_listing_fails_naming_its_url(memory
         cap.read(cap.frames[2])
 
 
-class LocalDiskFullMemoryFileSystem(MemoryFileSystem):
+class LocalDiskFullMemoryFileSystem(MemoryUnder):
     """fsspec's memory file system whose downloads fill the local disk half-way, as a full TMPDIR would."""
 
     protocol = ("gbuf-tmpfull",)
-
-    @classmethod
-    def _strip_protocol(cls, path: Any) -> Any:
-        return super()._strip_protocol(str(path).removeprefix("gbuf-tmpfull://"))
 
     def get_file(self, rpath: str, lpath: str, *args: Any, **kwargs: Any) -> None:
         Path(lpath).write_bytes(b"half a fi")
@@ -465,14 +460,10 @@ def test_a_sidecar_a_url_capture_cannot_hold_fails_its_frame(where: str, message
     assert all(message in error and error.startswith(f"{memory}/cap/") for _, error in report.failed)
 
 
-class _DroppingMemory(MemoryFileSystem):
+class _DroppingMemory(MemoryUnder):
     """fsspec's memory file system whose downloads of frame0024's label fail, as a dropped connection would."""
 
     protocol = ("gbuf-dropget",)
-
-    @classmethod
-    def _strip_protocol(cls, path: Any) -> Any:
-        return super()._strip_protocol(str(path).removeprefix("gbuf-dropget://"))
 
     def get_file(self, rpath: str, lpath: str, *args: Any, **kwargs: Any) -> None:
         if str(rpath).endswith("frame0024.png"):
@@ -490,8 +481,7 @@ def test_a_mirror_cut_short_names_the_url_and_leaves_no_stray_label(tmp_path: Pa
     monkeypatch.setenv("GBUFTOOLS_CACHE_DIR", str(tmp_path / "cache"))
     gt = write_truth_labels(DUMPS["unreal-gbuffer"], load_rules(RULES), tmp_path / "gt")
     upload_tree(gt, f"{memory}/gt")
-    fsspec.register_implementation("gbuf-dropget", _DroppingMemory, clobber=True)
-    url = f"{memory}/gt".replace("memory://", "gbuf-dropget://")
+    url = _DroppingMemory.url(f"{memory}/gt")
     with pytest.raises(CaptureError, match=rf"^{url}/frame0024\.png: cannot download: .*Connection reset"):
         mirror_folder(url, (".png",))
     # frame0000's copy was made but the label then went from the URL: the next mirror removes it.

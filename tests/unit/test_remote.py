@@ -21,7 +21,6 @@ import fsspec
 import numpy as np
 import pytest
 from fsspec.implementations.local import LocalFileSystem
-from fsspec.implementations.memory import MemoryFileSystem
 
 from gbuftools.errors import CaptureError, NoMatchingProfileError, OutputError
 from gbuftools.io import read_image_file, write_exr
@@ -39,7 +38,7 @@ from gbuftools.io.remote import (
 from gbuftools.manifest import output_facts
 from gbuftools.pipeline import open_capture
 from gbuftools.profiles import Profile
-from tests.remote_support import upload_tree
+from tests.remote_support import MemoryUnder, upload_tree
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -152,15 +151,11 @@ class ClientError(Exception):
     """What an HTTP back end (aiohttp, botocore) raises: not an OSError."""
 
 
-class FlakyMemoryFileSystem(MemoryFileSystem):
+class FlakyMemoryFileSystem(MemoryUnder):
     """fsspec's memory file system whose downloads fail as a network or a permission would."""
 
     protocol = ("gbuf-flaky",)
     failure: BaseException = OSError()
-
-    @classmethod
-    def _strip_protocol(cls, path: Any) -> Any:
-        return super()._strip_protocol(str(path).removeprefix("gbuf-flaky://"))
 
     def get_file(self, rpath: str, lpath: str, *args: Any, **kwargs: Any) -> None:
         Path(lpath).write_bytes(b"half a fi")
@@ -175,9 +170,8 @@ class FlakyMemoryFileSystem(MemoryFileSystem):
 def test_a_failed_download_is_a_capture_error_naming_the_url(tmp_path: Path, memory: str,
                                                               monkeypatch: pytest.MonkeyPatch,
                                                               failure: BaseException, reason: str) -> None:
-    fsspec.register_implementation("gbuf-flaky", FlakyMemoryFileSystem, clobber=True)
     monkeypatch.setattr(FlakyMemoryFileSystem, "failure", failure)
-    url = memory.replace("memory://", "gbuf-flaky://")
+    url = FlakyMemoryFileSystem.url(memory)
     cache = tmp_path / "cache"
     with pytest.raises(CaptureError, match=rf"^{url}/f1_GBufferA.exr: {reason}$"), \
             RemoteCapture(url, cache=cache).fetch(["f1_GBufferA.exr"]):
@@ -355,14 +349,10 @@ class FullDiskFileSystem(LocalFileSystem):
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), rpath)
 
 
-class NoRenameMemoryFileSystem(MemoryFileSystem):
+class NoRenameMemoryFileSystem(MemoryUnder):
     """fsspec's memory file system, refusing every rename."""
 
     protocol = ("gbuf-norename",)
-
-    @classmethod
-    def _strip_protocol(cls, path: Any) -> Any:
-        return super()._strip_protocol(str(path).removeprefix("gbuf-norename://"))
 
     def mv(self, path1: str, path2: str, *args: Any, **kwargs: Any) -> None:
         raise PermissionError(errno.EACCES, "rename refused", path2)
@@ -384,8 +374,7 @@ def test_a_failed_upload_leaves_the_destination_as_it_was(tmp_path: Path) -> Non
 
 
 def test_a_failed_rename_leaves_the_destination_as_it_was(memory: str) -> None:
-    fsspec.register_implementation("gbuf-norename", NoRenameMemoryFileSystem, clobber=True)
-    url = memory.replace("memory://", "gbuf-norename://")
+    url = NoRenameMemoryFileSystem.url(memory)
     fs, root = open_fs(memory)
     fs.pipe_file(f"{root}/f1.png", b"old")
     with RemoteOutput(url) as out:
