@@ -234,8 +234,10 @@ def fit_rules(path: str | Path, *, profile: Profile | str, classes: Sequence[tup
     for k, (name, values) in enumerate(classes, start=1):
         if samples.available[k] == 0:
             where = f"{gt} value(s) {','.join(map(str, values))}" if gt else f"label id {values[0]}"
+            read = [fid for fid in train if fid not in failed]
+            left_out = f"; {len(train) - len(read)} training frame(s) could not be read" if failed else ""
             raise FitError(f"class {name!r} ({where}) has no valid pixels in the training frames "
-                           f"({', '.join(train)}); check the values, or hold out other frames")
+                           f"({', '.join(read)}){left_out}; check the values, or hold out other frames")
     readable = next(fid for fid in train if fid not in failed)
     tables = code_tables(cap, refs, frame=cap.frame_ids().index(readable))
     grids = [make_grid(r, tables[r], samples.values[:, c]) for c, r in enumerate(refs)]
@@ -312,6 +314,9 @@ def fit_rules(path: str | Path, *, profile: Profile | str, classes: Sequence[tup
                "method": method, "truth": f"channel {gt}" if gt else f"label images {label_dir}"}
     # One line each: the notes become comment lines of the rules file.
     notes += [f"frame {fid} was left out: {' '.join(error.split())}" for fid, error in failed.items()]
+    if held and all(f in failed for f in held):
+        notes.append("every held-out frame failed: the scores below are training scores and say nothing "
+                     "about unseen frames")
     train, held = [f for f in train if f not in failed], [f for f in held if f not in failed]
     header = _header(path, prof, cap, train, held, options, sample_counts, grids, scores, rules, notes)
     text = rules_text(rules_id=rules_id, description=description, classes=cdicts, ground_truth=ground_truth,

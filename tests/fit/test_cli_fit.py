@@ -99,6 +99,10 @@ def test_fit_leaves_out_a_frame_it_cannot_read_and_exits_5(tmp_path: Path, runne
     assert [f["frame"] for f in doc["failed_frames"]] == ["frame0024"] and str(png) in doc["failed_frames"][0]["error"]
     assert doc["held_out_frames"] == ["frame0012"] and doc["train_frames"] == ["frame0000"]
     assert "frame frame0024 was left out" in (tmp_path / "r.toml").read_text()
+    code, stdout, _ = run(runner, "fit", capture, *args[:-3], "--holdout-frames", "frame0024", "--json",
+                          "-o", tmp_path / "h.toml")
+    assert code == ExitCode.FRAMES_FAILED and json.loads(stdout)["held_out_frames"] == []
+    assert any(n.startswith("every held-out frame failed") for n in json.loads(stdout)["notes"])
     assert "1 of 3 frame(s) failed" in err
     # The same training frame as a fit of the intact capture: the same boxes and training scores.
     code, good, _ = run(runner, "fit", DUMP, *args, "-o", tmp_path / "g.toml")
