@@ -285,9 +285,58 @@ def _materialise(spec: ChannelSpec, raw: RawTarget, camera: Mapping[str, float],
     return arr.astype(coded.dtype, copy=False)
 
 
+def _by_component_tables(spec: ChannelSpec, raw: RawTarget,
+                         camera: Mapping[str, float]) -> tuple[AnyArray | None, int]:
+    """A vector channel's leading element-wise float ops (quantize, unorm_to_snorm,
+    srgb_to_linear...) applied through one code table per component, and how many ops that
+    covers; (None, 0) when they cannot be. Element-wise ops decode each element as they would
+    alone (tests/fuzz holds them to it), so the values are the array path's; numpy's sRGB
+    EOTF over a 1080p colour took ~270 ms where the gather takes a few. A code the chain
+    refuses sends the channel down the array path, which names it."""
+    if len(spec.components) < 2:
+        return None, 0
+    n = 0
+    for call in spec.ops:
+        op = OPS[call.op]
+        if op.in_components is not None or op.out_kind != "float":
+            break
+        n += 1
+    if n == 0:
+        return None, 0
+    params = tuple((c.op, tuple(sorted(c.resolve(dict(camera)).items()))) for c in spec.ops[:n])
+    from gbuftools.kernels import gather_codes, unorm_codes
+
+    planes = []
+    for comp in spec.components:
+        stored = raw.stored.get(comp)
+        if stored is None:
+            return None, 0
+        if stored.dtype in _TABLE_TYPES:
+            key = (stored.dtype.str, params, "<f4")
+            codes = stored.view(np.uint16) if stored.dtype == np.float16 else stored
+        elif stored.dtype == np.float32 and (bits := _unorm_bits(params)) is not None:
+            key = (f"unorm{bits}", params, "<f4")
+            codes, outside = unorm_codes(stored, bits, dtype=np.uint8 if bits <= 8 else np.uint16)
+            if outside:
+                return None, 0
+        else:
+            return None, 0
+        try:
+            table = _code_table(key)
+        except OpInputError:
+            return None, 0
+        plane, refused = gather_codes(table, np.ascontiguousarray(codes))
+        if refused:
+            return None, 0
+        planes.append(plane)
+    return np.stack(planes, axis=-1), n
+
+
 def _run_chain(spec: ChannelSpec, raw: RawTarget, camera: Mapping[str, float], where: str) -> AnyArray:
-    value = _source(spec, raw)
-    for i, call in enumerate(spec.ops):
+    value, done = _by_component_tables(spec, raw, camera)
+    if value is None:
+        value = _source(spec, raw)
+    for i, call in enumerate(spec.ops[done:], start=done):
         op = OPS[call.op]
         if value.dtype.kind == "u" and "uint" not in op.in_kind:
             raise CaptureError(f"{where}: decode[{i}] ({call.op}) needs float data, but "

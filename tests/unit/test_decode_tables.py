@@ -44,6 +44,34 @@ def test_table_and_array_paths_agree_bit_for_bit(dump: str, monkeypatch: pytest.
     assert any(used) == (dump != "blender")
 
 
+@pytest.mark.parametrize("dump", sorted(DUMPS))
+def test_vector_channels_through_per_component_tables_equal_the_array_path(dump: str,
+                                                                           monkeypatch: pytest.MonkeyPatch) -> None:
+    # base_color's quantize + sRGB and normal's quantize + bias run per component through code
+    # tables; the values are those of the ops on the whole stacked array, bit for bit.
+    capture = open_capture(ROOT / "sample_dumps" / dump, DUMPS[dump].profile)
+    vectors = [n for n, spec in capture.profile.channels.items() if len(spec.components) > 1]
+    fast = capture.read(capture.frames[1])
+    used = []
+    real = decode_module._by_component_tables
+
+    def spy(*args: object) -> object:
+        out = real(*args)
+        used.append(out[0] is not None)
+        return out
+
+    monkeypatch.setattr(decode_module, "_by_component_tables", spy)
+    capture.read(capture.frames[1])
+    monkeypatch.setattr(decode_module, "_by_component_tables", lambda *_: (None, 0))
+    slow = capture.read(capture.frames[1])
+    for name in vectors:
+        if name in fast.channels:
+            a, b = fast.channels[name], slow.channels[name]
+            assert a.dtype == b.dtype and np.array_equal(a, b, equal_nan=True), name
+    if dump in ("unreal-gbuffer", "unity-builtin", "cryengine"):
+        assert any(used), "no vector channel took the table path"
+
+
 def test_a_bad_code_falls_back_to_the_array_path_and_its_error(tmp_path: Path) -> None:
     import OpenEXR
 
