@@ -481,6 +481,20 @@ def _check_range(name: str, arr: AnyArray, valid: BoolArray, where: str, source:
         if lo <= hi:
             _check_bounds(name, lo, hi, where, source)
         return
+    if arr.ndim == 3 and arr.dtype == np.float32 and valid.shape == arr.shape[:2]:
+        from gbuftools.kernels import vector_stats
+
+        # The same checks in one pass over the vectors, without copying the valid pixels out.
+        n_nan, lo, hi, short = vector_stats(arr, valid)
+        if n_nan:
+            raise InvalidPixelsError(f"{where}: {n_nan} valid pixel(s) hold NaN (from {source})")
+        if lo > hi:
+            return
+        if name == "normal" and short:
+            raise InvalidPixelsError(f"{where}: {short} valid pixel(s) hold a normal "
+                                     f"shorter than 0.5 (zero normals?) (from {source})")
+        _check_bounds(name, lo, hi, where, source)
+        return
     sel = arr[valid]
     if sel.size == 0:
         return

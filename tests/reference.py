@@ -268,6 +268,30 @@ def octahedral_decode_reference(p: np.ndarray) -> np.ndarray:
     return np.where(length > 0, v / np.where(length > 0, length, 1), 0).astype(np.float32)
 
 
+def normalize3_reference(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Oracle for :func:`gbuftools.kernels.normalize3`: each vector over its float32 length
+    (x*x + y*y + z*z summed in that order); zero stays zero, a NaN component makes it NaN."""
+    v = np.asarray(v, dtype=np.float32)
+    x, y, z = v[..., 0], v[..., 1], v[..., 2]
+    length = np.sqrt(x * x + y * y + z * z)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = np.where(length[..., None] > 0, v / length[..., None], 0).astype(np.float32)
+    out[np.isnan(length)] = np.nan
+    return out, length
+
+
+def vector_stats_reference(x: np.ndarray, valid: np.ndarray) -> tuple[int, float, float, int]:
+    """Oracle for :func:`gbuftools.kernels.vector_stats`, on the valid pixels copied out."""
+    sel = np.asarray(x, np.float32)[valid]
+    nan = np.isnan(sel).any(-1)
+    numbers = sel[~np.isnan(sel)]
+    squares = np.zeros(sel.shape[0], np.float32)
+    for c in range(sel.shape[1]):
+        squares = squares + np.where(np.isnan(sel[:, c]), np.float32(0), sel[:, c] * sel[:, c])
+    lo, hi = (float(numbers.min()), float(numbers.max())) if numbers.size else (np.inf, -np.inf)
+    return int(nan.sum()), lo, hi, int((~nan & (squares < np.float32(0.25))).sum())
+
+
 def unorm_codes_reference(x: np.ndarray, bits: int) -> tuple[np.ndarray, int]:
     """Oracle for :func:`gbuftools.kernels.unorm_codes`: floor(x * scale + 0.5) in float32,
     clipped, and the count of values outside [-1e-3, 1 + 1e-3] (NaN included)."""

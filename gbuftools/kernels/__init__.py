@@ -32,9 +32,11 @@ __all__ = [
     "interval_keep",
     "masked_stats",
     "narrow_luts",
+    "normalize3",
     "octahedral_decode",
     "reversed_z_depth",
     "unorm_codes",
+    "vector_stats",
 ]
 
 
@@ -518,6 +520,23 @@ def octahedral_decode(p: NDArray[np.float32], *, n_threads: int | None = None) -
     return out.reshape(*p.shape[:-1], 3)
 
 
+def normalize3(v: NDArray[np.float32], *, n_threads: int | None = None) -> tuple[NDArray[np.float32],
+                                                                                 NDArray[np.float32]]:
+    """``(v / |v|, |v|)`` for float32 vectors ``v`` (..., 3), in float32 with the length summed
+    as x*x + y*y + z*z: zero vectors stay zero, a vector with a NaN component becomes NaN."""
+    from gbuftools.kernels._normals import normalize_kernel
+
+    if not isinstance(v, np.ndarray) or v.dtype != np.float32 or v.shape[-1:] != (3,):
+        raise TypeError(f"v: expected float32 (..., 3), found {getattr(v, 'dtype', type(v).__name__)} "
+                        f"with shape {getattr(v, 'shape', None)}")
+    flat = np.ascontiguousarray(v).reshape(-1, 3)
+    out = np.empty_like(flat)
+    length = np.empty(flat.shape[0], np.float32)
+    with _threads_ctx(_thread_count(n_threads)) as n:
+        normalize_kernel(flat, out, length, n)
+    return out.reshape(v.shape), length.reshape(v.shape[:-1])
+
+
 def classify_planes_lut(
     codes: tuple[NDArray[Any], ...],
     luts: NDArray[np.uint64],
@@ -643,6 +662,26 @@ def masked_stats(x: NDArray[np.float32], valid: NDArray[np.bool_], *,
     with _threads_ctx(parts.shape[0]):
         kernel(flat, np.ascontiguousarray(valid).reshape(-1), parts)
     return int(parts[:, 0].sum()), float(parts[:, 1].min()), float(parts[:, 2].max())
+
+
+def vector_stats(x: NDArray[np.float32], valid: NDArray[np.bool_], *,
+                 n_threads: int | None = None) -> tuple[int, float, float, int]:
+    """``(pixels with a NaN component, min, max, pixels shorter than 0.5)`` of float32 vectors
+    ``x`` (..., C) over the pixels where ``valid`` (...): min and max skip NaN components and
+    are inf/-inf when no valid pixel holds a number; a length is summed as x*x + y*y + ... in
+    float32, over the pixels without NaN."""
+    from gbuftools.kernels._scalar import vector_stats as kernel
+
+    if not isinstance(x, np.ndarray) or x.dtype != np.float32 or x.ndim < 2:
+        raise TypeError(f"x: expected float32 (..., C), found {getattr(x, 'dtype', type(x).__name__)} "
+                        f"with shape {getattr(x, 'shape', None)}")
+    if not isinstance(valid, np.ndarray) or valid.dtype != np.bool_ or valid.shape != x.shape[:-1]:
+        raise TypeError(f"valid: expected bool of shape {x.shape[:-1]}, found "
+                        f"{getattr(valid, 'dtype', None)} {getattr(valid, 'shape', None)}")
+    parts = np.empty((_thread_count(n_threads), 4), np.float64)
+    with _threads_ctx(parts.shape[0]):
+        kernel(np.ascontiguousarray(x).reshape(-1, x.shape[-1]), np.ascontiguousarray(valid).reshape(-1), parts)
+    return int(parts[:, 0].sum()), float(parts[:, 1].min()), float(parts[:, 2].max()), int(parts[:, 3].sum())
 
 
 def interval_keep(x: NDArray[np.float32], valid: NDArray[np.bool_], *, keep: tuple[float, float],

@@ -39,3 +39,40 @@ def octahedral_kernel(p: NDArray[np.float32], out: NDArray[np.float32], n_chunks
                 out[i, 0] = 0
                 out[i, 1] = 0
                 out[i, 2] = 0
+
+
+NORMALIZE_SIGNATURE = types.void(types.Array(types.float32, 2, "C", readonly=True),
+                                 types.Array(types.float32, 2, "C"), types.Array(types.float32, 1, "C"),
+                                 types.int64)
+
+
+@njit(NORMALIZE_SIGNATURE, **PARALLEL_NJIT)
+def normalize_kernel(v: NDArray[np.float32], out: NDArray[np.float32], length: NDArray[np.float32],
+                     n_chunks: int) -> None:
+    """Rows of ``v`` (N, 3) scaled to unit length, in float32, and each row's length.
+
+    A zero vector stays zero; a row with a NaN component (its length NaN) becomes NaN, so
+    that it is reported as NaN and not as a zero normal.
+    """
+    n = v.shape[0]
+    step = (n + n_chunks - 1) // n_chunks
+    zero = np.float32(0.0)
+    for t in prange(n_chunks):
+        for i in range(t * step, min(n, (t + 1) * step)):
+            x = v[i, 0]
+            y = v[i, 1]
+            z = v[i, 2]
+            s = np.float32(math.sqrt(x * x + y * y + z * z))
+            length[i] = s
+            if s > 0:
+                out[i, 0] = x / s
+                out[i, 1] = y / s
+                out[i, 2] = z / s
+            elif s == s:
+                out[i, 0] = zero
+                out[i, 1] = zero
+                out[i, 2] = zero
+            else:
+                out[i, 0] = s
+                out[i, 1] = s
+                out[i, 2] = s

@@ -170,3 +170,44 @@ def int_range(x: NDArray[np.int32], parts: NDArray[np.int64]) -> None:
             hi = max(hi, xs[i])
         parts[t, 0] = lo
         parts[t, 1] = hi
+
+
+@njit(**NJIT)
+def _span_vector_stats(x: NDArray[np.float32], valid: NDArray[np.bool_], out: NDArray[np.float64]) -> None:
+    nan_pixels = 0
+    short = 0
+    lo = np.inf
+    hi = -np.inf
+    quarter = np.float32(0.25)
+    for i in range(x.shape[0]):
+        if not valid[i]:
+            continue
+        has_nan = False
+        squares = np.float32(0.0)
+        for c in range(x.shape[1]):
+            v = x[i, c]
+            if v != v:
+                has_nan = True
+                continue
+            lo = min(lo, np.float64(v))
+            hi = max(hi, np.float64(v))
+            squares += v * v
+        nan_pixels += has_nan
+        short += (not has_nan) and squares < quarter
+    out[0] = nan_pixels
+    out[1] = lo
+    out[2] = hi
+    out[3] = short
+
+
+@njit(types.void(types.Array(types.float32, 2, "C", readonly=True), types.Array(types.boolean, 1, "C", readonly=True),
+                 types.Array(types.float64, 2, "C")), **PARALLEL_NJIT)
+def vector_stats(x: NDArray[np.float32], valid: NDArray[np.bool_], parts: NDArray[np.float64]) -> None:
+    """Per chunk t, ``parts[t]`` = (pixels with a NaN component, min and max of the other
+    components, pixels whose squared length is below 0.25) over the rows of ``x`` (N, C) where
+    ``valid``; min and max are +inf / -inf when no valid component is a number."""
+    n = x.shape[0]
+    n_chunks = parts.shape[0]
+    for t in prange(n_chunks):
+        start, stop = span(t, n, n_chunks)
+        _span_vector_stats(x[start:stop], valid[start:stop], parts[t])

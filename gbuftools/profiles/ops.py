@@ -279,27 +279,35 @@ _register(OpSpec(
 ))
 
 
+# The unit-length check looks at this many evenly spaced pixels at most: a median of the
+# whole 1080p frame (a partition of 2 million lengths) cost more than normalising it.
+UNIT_CHECK_SAMPLES = 1 << 16
+
+
 def _normalize_decode(x: AnyArray, p: Mapping[str, Any]) -> AnyArray:
-    v = np.asarray(x, dtype=np.float32)
-    length = np.sqrt(np.einsum("...i,...i->...", v, v))[..., None]
+    from gbuftools.kernels import normalize3
+
+    v = np.ascontiguousarray(x, dtype=np.float32)
+    # Zero vectors (cleared pixels) stay zero rather than turning into NaN; decode refuses
+    # them on valid pixels. A NaN component makes the vector NaN, so that it is reported as
+    # NaN and not as a zero normal (the kernel sums x*x + y*y + z*z in float32).
+    out, length = normalize3(v)
     tolerance = p.get("unit_tolerance", 0.0)
     if tolerance:
         # Stored biased-XYZ normals are unit length up to quantisation; other data in
         # the same target (an octahedral pair, say) is not. Cleared texels (-1, -1, -1)
         # are left out, so a sky-heavy frame is not mistaken for such data.
-        stored = length[..., 0][~np.all(v == -1, axis=-1)]
+        flat_v, flat_len = v.reshape(-1, 3), length.reshape(-1)
+        step = max(1, flat_len.shape[0] // UNIT_CHECK_SAMPLES)
+        sample_v, sample_len = flat_v[::step], flat_len[::step]
+        stored = sample_len[~np.all(sample_v == -1, axis=-1)]
         if stored.size and float(np.median(np.abs(stored - 1))) > tolerance:
             raise OpInputError(
                 f"normalize: the stored vectors are not unit length (median |length - 1| = "
-                f"{float(np.median(np.abs(stored - 1))):.3g} > {tolerance}): this target does not "
-                "hold biased-XYZ normals (an octahedral encoding, such as Unreal's mobile "
-                "deferred GBufferA, or another layout)")
-    # Zero vectors (cleared pixels) stay zero rather than turning into NaN; decode
-    # refuses them on valid pixels. A NaN component stays NaN, so that it is reported
-    # as NaN and not as a zero normal.
-    with np.errstate(invalid="ignore", divide="ignore"):
-        out = np.where(length > 0, v / np.where(length > 0, length, 1), np.where(np.isnan(length), np.nan, 0))
-    return _f32(out)
+                f"{float(np.median(np.abs(stored - 1))):.3g} > {tolerance}, over {stored.size} evenly "
+                "spaced pixels): this target does not hold biased-XYZ normals (an octahedral encoding, "
+                "such as Unreal's mobile deferred GBufferA, or another layout)")
+    return out
 
 
 def _normalize_encode(x: AnyArray, _: Mapping[str, Any]) -> AnyArray:

@@ -150,3 +150,32 @@ def test_octahedral_kernel_equals_the_numpy_oracle(seed: int, n_threads: int) ->
     assert got.shape == (*p.shape[:-1], 3)
     assert np.abs(got - want).max() <= 2e-7
     assert np.allclose(np.linalg.norm(got.astype(np.float64), axis=-1), 1, atol=1e-6)
+
+
+@given(st.integers(0, 2**32 - 1), st.integers(1, 4))
+def test_normalize_kernel_equals_the_numpy_oracle(seed: int, n_threads: int) -> None:
+    from gbuftools.kernels import normalize3
+    from tests.reference import normalize3_reference
+
+    rng = np.random.default_rng(seed)
+    v = rng.uniform(-1, 1, (int(rng.integers(1, 30)), int(rng.integers(1, 30)), 3)).astype(np.float32)
+    v[0, 0] = 0.0  # a cleared pixel
+    v[-1, -1, 1] = np.nan
+    got, length = normalize3(v, n_threads=n_threads)
+    want, want_length = normalize3_reference(v)
+    assert got.shape == v.shape and length.shape == v.shape[:-1]
+    assert np.array_equal(got, want, equal_nan=True) and np.array_equal(length, want_length, equal_nan=True)
+
+
+@given(st.integers(0, 2**32 - 1), st.integers(1, 4), st.integers(2, 4))
+def test_vector_stats_kernel_equals_the_numpy_oracle(seed: int, n_threads: int, components: int) -> None:
+    from gbuftools.kernels import vector_stats
+    from tests.reference import vector_stats_reference
+
+    rng = np.random.default_rng(seed)
+    shape = (int(rng.integers(1, 30)), int(rng.integers(1, 30)))
+    x = rng.uniform(-1, 1, (*shape, components)).astype(np.float32)
+    x[rng.random(x.shape) < 0.05] = np.nan
+    x[rng.random(shape) < 0.1] *= np.float32(0.1)  # short vectors
+    valid = rng.random(shape) < 0.7
+    assert vector_stats(x, valid, n_threads=n_threads) == vector_stats_reference(x, valid)
