@@ -304,9 +304,9 @@ def _by_component_tables(spec: ChannelSpec, raw: RawTarget,
     if n == 0:
         return None, 0
     params = tuple((c.op, tuple(sorted(c.resolve(dict(camera)).items()))) for c in spec.ops[:n])
-    from gbuftools.kernels import gather_codes, unorm_codes
+    from gbuftools.kernels import gather_components, unorm_codes
 
-    planes = []
+    tables, planes = [], []
     for comp in spec.components:
         stored = raw.stored.get(comp)
         if stored is None:
@@ -322,14 +322,14 @@ def _by_component_tables(spec: ChannelSpec, raw: RawTarget,
         else:
             return None, 0
         try:
-            table = _code_table(key)
+            tables.append(_code_table(key))
         except OpInputError:
             return None, 0
-        plane, refused = gather_codes(table, np.ascontiguousarray(codes))
-        if refused:
-            return None, 0
-        planes.append(plane)
-    return np.stack(planes, axis=-1), n
+        planes.append(codes)
+    if len({(c.dtype, c.shape) for c in planes}) != 1:
+        return None, 0
+    value, refused = gather_components(tables, planes)
+    return (None, 0) if refused else (value, n)
 
 
 def _run_chain(spec: ChannelSpec, raw: RawTarget, camera: Mapping[str, float], where: str) -> AnyArray:

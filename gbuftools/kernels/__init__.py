@@ -27,6 +27,7 @@ __all__ = [
     "classify_planes_lut",
     "flag_counts",
     "gather_codes",
+    "gather_components",
     "gather_int",
     "int_range",
     "interval_keep",
@@ -500,6 +501,31 @@ def gather_codes(table: NDArray[Any], codes: NDArray[Any], *,
     with _threads_ctx(bad.shape[0]):
         gather(table, flat, out, bad, marker)
     return out.reshape(codes.shape), bool(bad.any())
+
+
+def gather_components(tables: list[NDArray[np.float32]], codes: list[NDArray[Any]], *,
+                      n_threads: int | None = None) -> tuple[NDArray[np.float32], bool]:
+    """A vector channel from its components' codes: ``(out, any refused)`` with ``out[..., c]
+    = tables[c][codes[c]]``, gathered straight into the (..., C) layout (no per-plane arrays
+    stacked afterwards). Tables are float32 with NaN for refused codes; codes share one
+    shape and one type, uint8 or uint16."""
+    from gbuftools.kernels._gather import gather_interleaved
+
+    if not codes or len(tables) != len(codes):
+        raise ValueError(f"codes: expected one array per table ({len(tables)}), found {len(codes)}")
+    kind, shape = codes[0].dtype, codes[0].shape
+    if kind not in (np.uint8, np.uint16) or any(c.dtype != kind or c.shape != shape for c in codes):
+        raise TypeError(f"codes: expected uint8 or uint16 arrays of one type and shape, found "
+                        f"{[(str(c.dtype), c.shape) for c in codes]}")
+    stacked = np.ascontiguousarray(np.stack(tables), dtype=np.float32)
+    if stacked.ndim != 2 or stacked.shape[1] < np.iinfo(kind).max + 1:
+        raise ValueError(f"tables: expected {np.iinfo(kind).max + 1} float32 entries each, found {stacked.shape}")
+    flat = tuple(np.ascontiguousarray(c).reshape(-1) for c in codes)
+    out = np.empty((flat[0].shape[0], len(codes)), np.float32)
+    bad = np.zeros(_thread_count(n_threads), np.bool_)
+    with _threads_ctx(bad.shape[0]):
+        gather_interleaved(stacked, flat, out, bad)
+    return out.reshape(*shape, len(codes)), bool(bad.any())
 
 
 def octahedral_decode(p: NDArray[np.float32], *, n_threads: int | None = None) -> NDArray[np.float32]:

@@ -52,6 +52,27 @@ def gather(table: NDArray[np.float32], codes: NDArray[np.uint16], out: NDArray[n
 
 
 @njit(**PARALLEL_NJIT)
+def gather_interleaved(tables: NDArray[np.float32], codes: tuple[NDArray[np.uint16], ...], out: NDArray[np.float32],
+                       bad: NDArray[np.bool_]) -> None:
+    """out[:, c] = tables[c][codes[c]] for every component c, straight into the interleaved
+    (N, C) layout of a vector channel; ``bad[t]`` when chunk t gathered a NaN (a refused
+    code). Compiled on first use per component count and code type."""
+    n = out.shape[0]
+    n_chunks = bad.shape[0]
+    for t in prange(n_chunks):
+        start, stop = span(t, n, n_chunks)
+        flag = False
+        for c in range(len(codes)):
+            cs = codes[c][start:stop]
+            table = tables[c]
+            for i in range(cs.shape[0]):
+                v = table[cs[i]]
+                out[start + i, c] = v
+                flag |= v != v
+        bad[t] = flag
+
+
+@njit(**PARALLEL_NJIT)
 def flag_counts_planes(codes: tuple[NDArray[np.uint16], ...], flags: NDArray[np.uint8], valid: NDArray[np.bool_],
                        parts: NDArray[np.int64]) -> None:
     """Per chunk t and channel c, into ``parts[t, c]``: (pixels whose code has bit 0 of

@@ -179,3 +179,19 @@ def test_vector_stats_kernel_equals_the_numpy_oracle(seed: int, n_threads: int, 
     x[rng.random(shape) < 0.1] *= np.float32(0.1)  # short vectors
     valid = rng.random(shape) < 0.7
     assert vector_stats(x, valid, n_threads=n_threads) == vector_stats_reference(x, valid)
+
+
+@given(st.integers(0, 2**32 - 1), st.integers(1, 4), st.sampled_from([np.uint8, np.uint16]), st.integers(2, 4))
+def test_gather_components_equals_indexing_each_table(seed: int, n_threads: int, dtype: type, k: int) -> None:
+    from gbuftools.kernels import gather_components
+
+    rng = np.random.default_rng(seed)
+    size = np.iinfo(dtype).max + 1
+    tables = [rng.random(size, dtype=np.float32) for _ in range(k)]
+    shape = (int(rng.integers(1, 30)), int(rng.integers(1, 30)))
+    codes = [rng.integers(0, size, shape).astype(dtype) for _ in range(k)]
+    got, refused = gather_components(tables, codes, n_threads=n_threads)
+    assert np.array_equal(got, np.stack([t[c] for t, c in zip(tables, codes, strict=True)], axis=-1))
+    assert not refused
+    tables[-1][codes[-1][0, 0]] = np.nan
+    assert gather_components(tables, codes, n_threads=n_threads)[1]
