@@ -10,7 +10,9 @@ then times per frame, medians over the frames:
   metrics (pixel accuracy, IoU, Dice, precision, recall), and also with the boundary F-score,
   which evaluate computes by default;
 - a naive single-process numpy pipeline (all targets, numpy decode, numpy masks);
-and prints the ratios. Absolute times vary on shared machines; ratios are measured in one run.
+and prints the ratios; the "+n +bc" rows also read the normal and base colour (GBufferA and C,
+what a dataset export or a decode reads besides the rules' channels). Absolute times vary on
+shared machines; ratios are measured in one run.
 """
 
 
@@ -82,6 +84,12 @@ def naive(folder: pathlib.Path, frame: str, rules) -> None:
 
 
 
+def read_extra(scored: tuple, extra: tuple[str, ...]) -> None:
+    """Read the channels a job asks for beside the rules' (a dataset's base colour, its normals)."""
+    for name in extra:
+        scored[0].channels[name]
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--frames", type=int, default=3)
@@ -95,11 +103,14 @@ def main() -> int:
     print(f"1920x1080 Unreal frames, rules {rules.id}; medians over {args.frames} frames x {args.reps}")
     print(f"{'files':>12} {'bare read ms':>13} {'gbuftools ms':>13} {'ratio':>7} {'+ boundary F':>13} "
           f"{'ratio':>7} {'naive ms':>9} {'naive/gbuf':>11}")
-    for label, compression in (("ZIP", OpenEXR.ZIP_COMPRESSION), ("uncompressed", OpenEXR.NO_COMPRESSION)):
-        folder = base / label
+    runs = [("ZIP", OpenEXR.ZIP_COMPRESSION, ()), ("uncompressed", OpenEXR.NO_COMPRESSION, ()),
+            ("ZIP +n +bc", OpenEXR.ZIP_COMPRESSION, ("normal", "base_color")),
+            ("unc. +n +bc", OpenEXR.NO_COMPRESSION, ("normal", "base_color"))]
+    for label, compression, extra in runs:
+        folder = base / ("ZIP" if compression == OpenEXR.ZIP_COMPRESSION else "uncompressed")
         if not folder.is_dir():
             write_frames(folder, args.frames, compression)
-        capture = open_capture(folder, profile, channels=[*rules.channels, "stencil"])
+        capture = open_capture(folder, profile, channels=[*rules.channels, "stencil", *extra])
         needed = capture.targets
         bare, ours, with_bf, simple = [], [], [], []
         for frame in capture.frames:
@@ -107,13 +118,13 @@ def main() -> int:
             # The same reader with the same thread policy gbuftools applies to each file.
             bare.append(median_seconds(lambda: [OpenEXR.File(p, separate_channels=True, num_threads=_threads_for(
                 pathlib.Path(p))).parts[0].channels for p in paths], args.reps))
-            ours.append(median_seconds(lambda: score_frame(capture, frame, rules, boundary_tolerance=None),
-                                       args.reps))
-            with_bf.append(median_seconds(lambda: score_frame(capture, frame, rules), args.reps))
+            ours.append(median_seconds(lambda: read_extra(score_frame(capture, frame, rules, boundary_tolerance=None),
+                                                          extra), args.reps))
+            with_bf.append(median_seconds(lambda: read_extra(score_frame(capture, frame, rules), extra), args.reps))
             simple.append(median_seconds(lambda: naive(folder, frame.frame_id, rules), args.reps))
         b, o, f, s = (1000 * statistics.median(v) for v in (bare, ours, with_bf, simple))
         print(f"{label:>12} {b:>13.1f} {o:>13.1f} {o / b:>7.2f} {f:>13.1f} {f / b:>7.2f} {s:>9.1f} {s / o:>11.2f}")
-    print(f"targets opened by gbuftools for these rules: {', '.join(needed)}")
+        print(f"{'':>12} targets opened: {', '.join(needed)}")
     return 0
 
 
