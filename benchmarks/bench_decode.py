@@ -2,7 +2,9 @@
 
 Run as ``python benchmarks/bench_decode.py``. Scalar channels decode through code tables
 (gbuftools.decode) and a parallel gather; the numpy path runs the same ops on float32
-copies. The octahedral normal decode is a numba kernel, measured against its numpy oracle.
+copies. The octahedral normal decode is a numba kernel, measured against its numpy oracle;
+Unreal's base colour and biased normal run decode's vector path (one code table per component,
+then the normalize kernel) against the same ops in numpy.
 """
 
 from __future__ import annotations
@@ -85,7 +87,63 @@ def main() -> int:
     assert np.abs(octahedral_decode(pair) - octahedral_decode_reference(pair)).max() <= 2e-7
     print(f"{'octahedral decode (kernel)':>34} {fast:>9.2f} {fast / pair_floor:>12.2f} {slow:>9.2f} "
           f"{slow / fast:>12.2f}   (floor over its {pair.nbytes / 1e6:.1f} MB input: {pair_floor:.2f} ms)")
+    vector_rows(args.reps)
     return 0
+
+
+def vector_rows(reps: int) -> None:
+    """Unreal's base colour (quantize 8, sRGB EOTF) and biased normal (quantize 10, bias,
+    normalize) from half GBufferC and GBufferA through decode's chain, against a read-only
+    pass over the three half components and the same ops in numpy (normalize by the oracle)."""
+    import tempfile
+    from pathlib import Path
+
+    import OpenEXR
+
+    from gbuftools.decode import read_frame_targets
+    from gbuftools.pipeline import open_capture
+    from gbuftools.profiles import load_profile
+
+    normalize_reference = reference().normalize3_reference
+    profile = load_profile("unreal-gbuffer")
+    rng = np.random.default_rng(1)
+    folder = Path(tempfile.mkdtemp(prefix="gbuf-bench-decode-"))
+    normals = rng.normal(size=(H, W, 3))
+    normals /= np.linalg.norm(normals, axis=-1, keepdims=True)
+    biased = np.round((normals * 0.5 + 0.5) * 1023) / 1023  # unit normals as a 10-bit UNORM target stores them
+    for target in ("GBufferA", "GBufferC"):
+        pixels = {c: rng.random((H, W), dtype=np.float32).astype(np.float16) for c in "RGBA"}
+        if target == "GBufferA":
+            pixels.update({c: biased[..., i].astype(np.float16) for i, c in enumerate("RGB")})
+        OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}, pixels).write(
+            str(folder / f"f0_{target}.exr"))
+    capture = open_capture(folder, profile, channels=["base_color", "normal"])
+    raw = read_frame_targets(profile, capture.frames[0], ["GBufferA", "GBufferC"])
+    for name in ("base_color", "normal"):
+        spec = profile.channels[name]
+        target = raw[spec.target]
+        codes = np.concatenate([target.stored[c].view(np.uint16).reshape(-1) for c in spec.components])
+        read_codes(codes, numba.get_num_threads())
+        floor = median_ms(lambda: read_codes(codes, numba.get_num_threads()), reps)
+
+        def numpy_path(spec=spec, target=target) -> np.ndarray:
+            values = np.stack([target.stored[c].astype(np.float32) for c in spec.components], axis=-1)
+            for call in spec.ops:
+                if call.op == "normalize":
+                    values = normalize_reference(values)[0]
+                else:
+                    values = OPS[call.op].decode(values, call.resolve({}))
+            return values
+
+        def fast(spec=spec, target=target) -> np.ndarray:
+            return decode_module._run_chain(spec, target, {}, name)
+
+        assert np.abs(fast() - numpy_path()).max() <= 2e-7
+        t_fast = median_ms(fast, reps)
+        t_slow = median_ms(numpy_path, max(3, reps // 3))
+        label = f"{name} ({', '.join(c.op for c in spec.ops)})"
+        print(f"{label:>34} {t_fast:>9.2f} {t_fast / floor:>12.2f} {t_slow:>9.2f} {t_slow / t_fast:>12.2f}   "
+              f"(floor over its {codes.nbytes / 1e6:.1f} MB of half codes: {floor:.2f} ms)")
 
 
 if __name__ == "__main__":
