@@ -290,9 +290,9 @@ def _by_component_tables(spec: ChannelSpec, raw: RawTarget,
     """A vector channel's leading element-wise float ops (quantize, unorm_to_snorm,
     srgb_to_linear...) applied through one code table per component, and how many ops that
     covers; (None, 0) when they cannot be. Element-wise ops decode each element as they would
-    alone (tests/fuzz holds them to it), so the values are the array path's; numpy's sRGB
-    EOTF over a 1080p colour took ~270 ms where the gather takes a few. A code the chain
-    refuses sends the channel down the array path, which names it."""
+    alone (tests/fuzz holds them to it), so the values are the array path's, about 50x
+    sooner for base colour's sRGB EOTF (bench_decode.py). A code the chain refuses sends the
+    channel down the array path, which names it."""
     if len(spec.components) < 2:
         return None, 0
     n = 0

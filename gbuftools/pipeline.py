@@ -531,9 +531,9 @@ def _split(path: str | Path) -> tuple[str | Path, str]:
     target = local_or_url(path)
     if isinstance(target, Path):
         return target.parent, target.name
-    head, _, name = target.rstrip("/").rpartition("/")
-    # memory://report.json: the folder is the file system's root.
-    return (f"{head}/" if head.endswith(":/") else head), name
+    from gbuftools.io.remote import split_url
+
+    return split_url(target)
 
 
 def _result_doc(result: FrameResult) -> dict[str, Any]:

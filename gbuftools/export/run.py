@@ -11,7 +11,7 @@ import posixpath
 import tempfile
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass
-from pathlib import Path, PurePosixPath
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from gbuftools._version import __version__
@@ -156,12 +156,12 @@ def _old_manifest(dest: _Folder | _Url, *, overwrite: bool) -> dict[str, Any] | 
 
 
 def _plain(rel: str) -> bool:
-    """Whether a name an export.json lists is a relative posix name inside the export (no ``..``, not
-    absolute): a hand-edited manifest must not make a resume read, or a stale-file removal delete,
-    anything outside it."""
-    parts = PurePosixPath(rel).parts
-    return (bool(rel) and not rel.startswith("/") and "\\" not in rel and "/".join(parts) == rel
-            and not any(p in ("", ".", "..") for p in parts))
+    """Whether a name an export.json lists is a relative posix name inside the export: a
+    hand-edited manifest must not make a resume read, or a stale-file removal delete, anything
+    outside it."""
+    from gbuftools.io.remote import is_relative_name
+
+    return is_relative_name(rel)
 
 
 class _Folder:
@@ -335,15 +335,7 @@ class _Url:
 
     def _existing(self) -> set[str]:
         """Every file name under the URL (all depths: voc/SegmentationClass/… is two deep), in one listing."""
-        fs, root = self.remote.fs, self.remote.root
-        try:
-            if not fs.isdir(root):
-                return set()
-            found = fs.find(root)
-        except Exception as err:
-            raise OutputError(f"{self.remote.url}: cannot list the output folder: {type(err).__name__}: {err}") from err
-        prefix = root.rstrip("/") + "/"
-        return {str(p)[len(prefix):] for p in found if str(p).startswith(prefix)}
+        return set(self.remote.all_files())
 
     def named(self, err: GbufError) -> GbufError:
         """``err`` naming the URL instead of the local staging folder or copies; a writer's failure

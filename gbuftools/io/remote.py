@@ -149,13 +149,26 @@ def _join(root: str, rel: str) -> str:
     return posixpath.join(root, rel) if root else rel
 
 
-def _check_rel(url: str, rel: str, error: type[GbufError]) -> str:
-    """A relative posix name inside the URL's folder: no absolute path, no ``..``, no empty part."""
+def is_relative_name(rel: str) -> bool:
+    """Whether ``rel`` is a relative posix name inside a folder: not absolute, no ``..``, ``.``,
+    empty part or backslash."""
     parts = PurePosixPath(rel).parts
-    if not rel or rel.startswith("/") or "\\" in rel or any(p in ("", ".", "..") for p in parts) \
-            or "/".join(parts) != rel:
+    return bool(rel) and not rel.startswith("/") and "\\" not in rel and "/".join(parts) == rel \
+        and not any(p in ("", ".", "..") for p in parts)
+
+
+def _check_rel(url: str, rel: str, error: type[GbufError]) -> str:
+    """A relative posix name inside the URL's folder (:func:`is_relative_name`), else ``error``."""
+    if not is_relative_name(rel):
         raise error(f"{url}: {rel!r} is not a relative file name inside it (expected 'name' or 'folder/name')")
     return rel
+
+
+def split_url(url: str) -> tuple[str, str]:
+    """The folder URL and the name of a file's URL."""
+    head, _, name = url.rstrip("/").rpartition("/")
+    # memory://report.json: the folder is the file system's root.
+    return (f"{head}/" if head.endswith(":/") else head), name
 
 
 def _where(url: str, rel: str) -> str:
@@ -592,6 +605,16 @@ class RemoteOutput:
         except Exception as err:
             raise OutputError(f"{self.url}: cannot list the output folder: {_reason(err)}") from err
 
+    def all_files(self) -> list[str]:
+        """Relative names of every file under the destination, at any depth and hidden ones
+        included, in one listing; none when it does not exist."""
+        prefix = self.root.rstrip("/") + "/" if self.root else ""
+        try:
+            found = self.fs.find(self.root) if self.fs.isdir(self.root) else []
+        except Exception as err:
+            raise OutputError(f"{self.url}: cannot list the output folder: {_reason(err)}") from err
+        return [p[len(prefix):] if p.startswith(prefix) else p for p in map(str, found)]
+
     def remove_stale(self) -> list[str]:
         """Delete the temporary uploads a killed run left, at any depth (voc's files are two
         folders deep), and return their relative names. Object stores have none: they upload to
@@ -599,14 +622,11 @@ class RemoteOutput:
         if self.atomic_put:
             return []
         removed = []
-        prefix = self.root.rstrip("/") + "/" if self.root else ""
+        stale = [rel for rel in self.all_files() if _STALE_UPLOAD.match(posixpath.basename(rel))]
         try:
-            found = self.fs.find(self.root) if self.fs.isdir(self.root) else []
-            for path in (str(p) for p in found):
-                rel = path[len(prefix):] if path.startswith(prefix) else path
-                if _STALE_UPLOAD.match(posixpath.basename(rel)):
-                    self.fs.rm_file(path)
-                    removed.append(rel)
+            for rel in stale:
+                self.fs.rm_file(_join(self.root, rel))
+                removed.append(rel)
         except Exception as err:
             raise OutputError(f"{self.url}: cannot remove the temporary files of an interrupted run: "
                               f"{_reason(err)}") from err
@@ -736,9 +756,8 @@ def put_bytes(target: str | os.PathLike[str], data: bytes, *, what: str, overwri
     local = Path(target) if url is None else local_path(url)
     if local is None:
         assert url is not None
-        head, _, name = url.rstrip("/").rpartition("/")
-        # memory://report.json: the folder is the file system's root.
-        with RemoteOutput(f"{head}/" if head.endswith(":/") else head) as out:
+        folder, name = split_url(url)
+        with RemoteOutput(folder) as out:
             if out.exists(name) and not overwrite:
                 raise OutputExistsError(f"{out.where(name)}: exists already; pass --overwrite to replace it")
             out.publish_bytes(name, data)

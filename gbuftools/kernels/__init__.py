@@ -74,7 +74,7 @@ class ClassifyResult:
 def _check_array(
     name: str, arr: object, dtype: type[np.generic], ndim: int, shape_doc: str
 ) -> NDArray[Any]:
-    # The dtype's name is looked up only for a message: it costs ~4 us, on every kernel call.
+    # The dtype's name is looked up only for a message: it is not free, and this runs on every kernel call.
     if not isinstance(arr, np.ndarray):
         want = np.dtype(dtype).name
         raise TypeError(
@@ -434,9 +434,7 @@ def and_keep(valid: NDArray[np.bool_], codes: NDArray[Any], keep: NDArray[np.boo
     code), or with ``overwrite`` ``valid[...] = keep[codes]`` whatever ``valid`` held (np.empty
     will do); returns how many pixels hold a code that ``marks`` (same length, non-zero =
     marked) marks, counted in the same pass, or 0 without ``marks``."""
-    from gbuftools.kernels._gather import and_keep, set_keep
-
-    kernel = set_keep if overwrite else and_keep
+    from gbuftools.kernels._gather import and_keep as kernel
 
     codes = _codes_arg(codes)
     if valid.dtype != np.bool_ or not valid.flags.c_contiguous or valid.shape != codes.shape:
@@ -451,7 +449,7 @@ def and_keep(valid: NDArray[np.bool_], codes: NDArray[Any], keep: NDArray[np.boo
         table |= (marks[:n_codes] != 0).astype(np.uint8) << 1
     marked = np.zeros(_thread_count(n_threads), np.int64)
     with _threads_ctx(marked.shape[0]):
-        kernel(valid.reshape(-1), codes.reshape(-1), _readonly(table), marked)
+        kernel(valid.reshape(-1), codes.reshape(-1), _readonly(table), marked, overwrite)
     return int(marked.sum())
 
 

@@ -252,10 +252,9 @@ def _lut_pred(mask: NDArray[np.uint64], box_class: NDArray[np.int32], first: NDA
     """pred[:m] = the class index of each mask (its lowest box bit: first box wins, 0 for
     none); returns how many masks have the flag bit clear (a marked code). ``box_class``
     has 65 entries, the last 0 (for no box). Branch-free: whether a pixel matches any box
-    is as random as the pixels, and a branch on it cost 8-10 ms a 1080p frame on one
-    thread when about half the pixels matched (4 boxes in bench_lut.py), against 2 ms
-    when nearly all or none did. 8-bit words take their class from ``first`` (one load);
-    wider ones from their lowest bit."""
+    is as random as the pixels, and with a branch on it 4 boxes (about half the pixels
+    matching) cost twice what 1 or 16 boxes did in bench_lut.py; now they cost the same.
+    8-bit words take their class from ``first`` (one load); wider ones from their lowest bit."""
     empty = flag_word ^ flag_word
     n = 0
     if flag_word != empty:

@@ -97,13 +97,15 @@ def flag_counts_planes(codes: tuple[NDArray[np.uint16], ...], flags: NDArray[np.
 
 
 def _keep_sig(codes: types.Type) -> types.Signature:
-    return types.void(_rw(types.boolean), _ro(codes), _ro(types.uint8), _rw(types.int64))
+    return types.void(_rw(types.boolean), _ro(codes), _ro(types.uint8), _rw(types.int64), types.boolean)
 
 
 @njit([_keep_sig(types.uint16), _keep_sig(types.uint8)], **PARALLEL_NJIT)
 def and_keep(valid: NDArray[np.bool_], codes: NDArray[np.uint16], table: NDArray[np.uint8],
-             marked: NDArray[np.int64]) -> None:
-    """valid &= bit 0 of table[codes]: a validity predicate of a coded channel, without its
+             marked: NDArray[np.int64], overwrite: bool) -> None:
+    """valid &= bit 0 of table[codes], or with ``overwrite`` valid = it, ignoring what
+    ``valid`` held (the first test of a mask, which then needs neither filling with True nor
+    reading): a validity predicate of a coded channel, without its
     values; ``marked[t]`` counts chunk t's codes whose bit 1 is set (codes to check)."""
     n = valid.shape[0]
     n_chunks = marked.shape[0]
@@ -112,30 +114,17 @@ def and_keep(valid: NDArray[np.bool_], codes: NDArray[np.uint16], table: NDArray
         vs = valid[start:stop]
         cs = codes[start:stop]
         count = 0
-        for i in range(cs.shape[0]):
-            k = table[cs[i]]
-            vs[i] = vs[i] & ((k & 1) != 0)
-            count += k >> 1
-        marked[t] = count
-
-
-@njit([_keep_sig(types.uint16), _keep_sig(types.uint8)], **PARALLEL_NJIT)
-def set_keep(valid: NDArray[np.bool_], codes: NDArray[np.uint16], table: NDArray[np.uint8],
-             marked: NDArray[np.int64]) -> None:
-    """valid = bit 0 of table[codes], ignoring what ``valid`` held: :func:`and_keep` for the
-    first test of a mask, which then needs neither filling with True nor reading;
-    ``marked`` as there."""
-    n = valid.shape[0]
-    n_chunks = marked.shape[0]
-    for t in prange(n_chunks):
-        start, stop = span(t, n, n_chunks)
-        vs = valid[start:stop]
-        cs = codes[start:stop]
-        count = 0
-        for i in range(cs.shape[0]):
-            k = table[cs[i]]
-            vs[i] = (k & 1) != 0
-            count += k >> 1
+        # Two loops rather than a select per pixel: the overwriting one never loads ``valid``.
+        if overwrite:
+            for i in range(cs.shape[0]):
+                k = table[cs[i]]
+                vs[i] = (k & 1) != 0
+                count += k >> 1
+        else:
+            for i in range(cs.shape[0]):
+                k = table[cs[i]]
+                vs[i] = vs[i] & ((k & 1) != 0)
+                count += k >> 1
         marked[t] = count
 
 

@@ -130,7 +130,7 @@ def _span_interval_keep(x: NDArray[np.float32], keep_lo: np.float32, keep_hi: np
         b = bits[i]
         key = b ^ ((b >> 31) & np.int32(0x7FFFFFFF))
         # NaN fails every comparison: outside [ok_lo, ok_hi] and never kept. Bitwise & and ~
-        # instead of and/not: no short-circuit branches, so the loop vectorises (0.73x the time).
+        # instead of and/not: no short-circuit branches, so the loop vectorises.
         count += np.int64(~((v >= ok_lo) & (v <= ok_hi)) & 1)
         take = valid[i] & (v > keep_lo) & (v < keep_hi)
         valid[i] = take
