@@ -13,6 +13,14 @@ then times per frame, medians over the frames:
 and prints the ratios; the "+n +bc" rows also read the normal and base colour (GBufferA and C,
 what a dataset export or a decode reads besides the rules' channels). Absolute times vary on
 shared machines; ratios are measured in one run.
+
+The synthetic scene's materials vary smoothly, so its targets compress far better than a real
+capture's (GBufferB about 18:1 under ZIP), which makes the bare read cheap and the ratio harsh.
+The "textured" rows add to every geometry pixel's roughness, base colour and normal a grain of
+up to +-2 codes (8-bit, and 10-bit for the normal), the detail a material texture sampled at
+about a texel per pixel carries; their ZIP read is nearer the reference frames of
+shared/reference/perf_notes.md (87 ms for four RGBA half targets on 2 threads). The "MB on
+disk" column shows how well each set compresses.
 """
 
 
@@ -38,13 +46,35 @@ from gbuftools.synthetic import render_scene
 RULES = ROOT / "examples" / "rules" / "sample_scene.toml"
 
 
-def write_frames(folder: pathlib.Path, n: int, compression: OpenEXR.Compression, *, scale: int = 1) -> None:
-    """``n`` Unreal frames of 1920x1080 times ``scale`` (a 1080p render repeated per pixel)."""
+def textured(channels: dict[str, np.ndarray], seed: int) -> dict[str, np.ndarray]:
+    """The channels with per-pixel texture grain on geometry: roughness and base colour moved by
+    up to 2 of their 8-bit codes, the normal by up to 2 of its 10-bit codes (then renormalised)."""
+    rng = np.random.default_rng(seed)
+    out = dict(channels)
+    geometry = channels["shading_model"] != 0
+    for name in ("roughness", "base_color"):
+        v = channels[name]
+        step = rng.integers(-2, 3, v.shape).astype(np.float32) / 255
+        grain = np.where(geometry if v.ndim == 2 else geometry[..., None], step, 0)
+        out[name] = np.clip(v + grain, 0, 1).astype(v.dtype)
+    normal = channels["normal"]
+    moved = normal[geometry] + rng.integers(-2, 3, (int(geometry.sum()), 3)) / 511.5
+    out["normal"] = normal.copy()
+    out["normal"][geometry] = moved / np.linalg.norm(moved, axis=-1, keepdims=True)
+    return out
+
+
+def write_frames(folder: pathlib.Path, n: int, compression: OpenEXR.Compression, *, scale: int = 1,
+                 grain: bool = False) -> None:
+    """``n`` Unreal frames of 1920x1080 times ``scale`` (a 1080p render repeated per pixel), with
+    :func:`textured`'s grain when ``grain``."""
     profile = load_profile("unreal-gbuffer")
     folder.mkdir(parents=True, exist_ok=True)
     for i in range(n):
         frame = render_scene(1920, 1080, frame_index=i * 7, supersample=1)
         channels = {k: np.repeat(np.repeat(v, scale, 0), scale, 1) for k, v in scene_channels(frame).items()}
+        if grain:
+            channels = textured(channels, seed=i)
         stored = encode(profile, channels, camera={"near": 10.0})
         for target, comps in stored.items():
             dtype = np.float32 if target in ("SceneDepth", "CustomStencil") else np.float16
@@ -101,17 +131,20 @@ def main() -> int:
     warm_up()
     base = args.folder or pathlib.Path(tempfile.mkdtemp(prefix="gbuf-e2e-"))
     print(f"1920x1080 Unreal frames, rules {rules.id}; medians over {args.frames} frames x {args.reps}")
-    print(f"{'files':>12} {'bare read ms':>13} {'gbuftools ms':>13} {'ratio':>7} {'+ boundary F':>13} "
-          f"{'ratio':>7} {'naive ms':>9} {'naive/gbuf':>11}")
-    runs = [("ZIP", OpenEXR.ZIP_COMPRESSION, ()), ("uncompressed", OpenEXR.NO_COMPRESSION, ()),
-            ("ZIP +n +bc", OpenEXR.ZIP_COMPRESSION, ("normal", "base_color")),
-            ("unc. +n +bc", OpenEXR.NO_COMPRESSION, ("normal", "base_color"))]
-    for label, compression, extra in runs:
-        folder = base / ("ZIP" if compression == OpenEXR.ZIP_COMPRESSION else "uncompressed")
+    print(f"{'files':>18} {'bare read ms':>13} {'gbuftools ms':>13} {'ratio':>7} {'+ boundary F':>13} "
+          f"{'ratio':>7} {'naive ms':>9} {'naive/gbuf':>11} {'MB on disk':>11}")
+    both = ("normal", "base_color")
+    zip_, none = OpenEXR.ZIP_COMPRESSION, OpenEXR.NO_COMPRESSION
+    runs = [("ZIP", zip_, (), False), ("uncompressed", none, (), False),
+            ("ZIP +n +bc", zip_, both, False), ("unc. +n +bc", none, both, False),
+            ("ZIP textured", zip_, (), True), ("ZIP textured +n +bc", zip_, both, True)]
+    for label, compression, extra, grain in runs:
+        folder = base / (("ZIP" if compression == zip_ else "uncompressed") + ("-textured" if grain else ""))
         if not folder.is_dir():
-            write_frames(folder, args.frames, compression)
+            write_frames(folder, args.frames, compression, grain=grain)
         capture = open_capture(folder, profile, channels=[*rules.channels, "stencil", *extra])
         needed = capture.targets
+        on_disk = sum(capture.frames[0].files[t].stat().st_size for t in needed) / 1e6
         bare, ours, with_bf, simple = [], [], [], []
         for frame in capture.frames:
             paths = [str(frame.files[t]) for t in needed]
@@ -123,8 +156,9 @@ def main() -> int:
             with_bf.append(median_seconds(lambda: read_extra(score_frame(capture, frame, rules), extra), args.reps))
             simple.append(median_seconds(lambda: naive(folder, frame.frame_id, rules), args.reps))
         b, o, f, s = (1000 * statistics.median(v) for v in (bare, ours, with_bf, simple))
-        print(f"{label:>12} {b:>13.1f} {o:>13.1f} {o / b:>7.2f} {f:>13.1f} {f / b:>7.2f} {s:>9.1f} {s / o:>11.2f}")
-        print(f"{'':>12} targets opened: {', '.join(needed)}")
+        print(f"{label:>18} {b:>13.1f} {o:>13.1f} {o / b:>7.2f} {f:>13.1f} {f / b:>7.2f} {s:>9.1f} {s / o:>11.2f} "
+              f"{on_disk:>11.1f}")
+        print(f"{'':>18} targets opened: {', '.join(needed)}")
     return 0
 
 

@@ -330,14 +330,16 @@ def lut_planes_kernel(
             m = e - s
             _lut_mask(codes, luts, full, valid[s:e], s, e, mask, flag_word)
             if by_word:
-                # The common case in one loop of table loads: label, flag and histogram cell
-                # per pixel, with no branch, multiply or bit search. Without a flag bit the
-                # count is of every pixel, and the caller ignores it.
+                # The common case in table loads: label and histogram cell per pixel, with no
+                # branch, multiply or bit search. The flag count has a loop of its own: counted in
+                # the histogram's loop it held that loop back, and apart it vectorises.
+                if flag_word != empty:
+                    for j in range(m):
+                        flagged += (mask[j] & flag_word) == empty
                 gc = gt_codes[s:e]
                 labels_blk = labels[s:e]
                 for j in range(m):
                     w = mask[j]
-                    flagged += (w & flag_word) == empty
                     labels_blk[j] = word_labels[w]
                     hist[(gt_cells[gc[j]] + first[w]) * N_SUB + (j & (N_SUB - 1))] += 1
                 continue
