@@ -3,8 +3,10 @@
 Run as ``python benchmarks/bench_decode.py``. Scalar channels decode through code tables
 (gbuftools.decode) and a parallel gather; the numpy path runs the same ops on float32
 copies. The octahedral normal decode is a numba kernel, measured against its numpy oracle;
-Unreal's base colour and biased normal run decode's vector path (one code table per component,
-then the normalize kernel) against the same ops in numpy.
+Unreal's base colour and biased normal run decode's vector path (one code table per component;
+for the normal, normalize fused with the gather) against the same ops in numpy. Each row's
+floor and decode are timed in turns (``side_by_side_ms``), so that a slow spell of the shared
+machine weighs on both alike; the numpy path, which evicts the codes from the cache, after them.
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ import importlib
 
 import numba
 import numpy as np
-from _common import median_ms, reference
+from _common import median_ms, reference, side_by_side_ms
 
 from gbuftools.kernels import gather_codes, octahedral_decode
 from gbuftools.profiles.ops import OPS
@@ -58,7 +60,7 @@ def main() -> int:
     read_codes(flat, numba.get_num_threads())
     floor = median_ms(lambda: read_codes(flat, numba.get_num_threads()), args.reps)
     print(f"decode at {W}x{H}, half input, {numba.get_num_threads()} threads; read-only pass over the "
-          f"same codes: {floor:.2f} ms")
+          f"same codes: {floor:.2f} ms (alone; each row's ratio is to the floor timed in turns with it)")
     print(f"{'chain':>34} {'table ms':>9} {'table/floor':>12} {'numpy ms':>9} {'numpy/table':>12}")
     chains = {
         "quantize 8 (metallic)": [("quantize", {"bits": 8})],
@@ -69,20 +71,22 @@ def main() -> int:
         out_str = "<u1" if chain[-1][0] in ("bitfield", "unorm_to_uint") else "<f4"
         key = ("<f2", tuple((op, tuple(sorted(p.items()))) for op, p in chain), out_str)
         table = decode_module._code_table(key)
-        fast = median_ms(lambda: gather_codes(table, codes), args.reps)
         values = half.astype(np.float32)
-        slow = median_ms(lambda: numpy_chain(half.astype(np.float32), chain), args.reps)
         assert np.array_equal(gather_codes(table, codes)[0].astype(np.float64),
                               numpy_chain(values, chain).astype(np.float64))
-        print(f"{label:>34} {fast:>9.2f} {fast / floor:>12.2f} {slow:>9.2f} {slow / fast:>12.2f}")
+        row_floor, fast = side_by_side_ms(
+            [lambda: read_codes(flat, numba.get_num_threads()), lambda: gather_codes(table, codes)], args.reps)
+        slow = median_ms(lambda: numpy_chain(half.astype(np.float32), chain), args.reps)
+        print(f"{label:>34} {fast:>9.2f} {fast / row_floor:>12.2f} {slow:>9.2f} {slow / fast:>12.2f}   "
+              f"(floor alongside: {row_floor:.2f} ms)")
     # The octahedral fold + normalise on the (x, y) pair, against a read-only pass over
     # the same float32 input and the numpy oracle of tests/reference.py.
     pair = rng.uniform(-1, 1, (H, W, 2)).astype(np.float32)
     as_u16 = pair.reshape(-1).view(np.uint16)
     read_codes(as_u16, numba.get_num_threads())
-    pair_floor = median_ms(lambda: read_codes(as_u16, numba.get_num_threads()), args.reps)
     octahedral_decode(pair)
-    fast = median_ms(lambda: octahedral_decode(pair), args.reps)
+    pair_floor, fast = side_by_side_ms(
+        [lambda: read_codes(as_u16, numba.get_num_threads()), lambda: octahedral_decode(pair)], args.reps)
     slow = median_ms(lambda: octahedral_decode_reference(pair), max(3, args.reps // 3))
     assert np.abs(octahedral_decode(pair) - octahedral_decode_reference(pair)).max() <= 2e-7
     print(f"{'octahedral decode (kernel)':>34} {fast:>9.2f} {fast / pair_floor:>12.2f} {slow:>9.2f} "
@@ -93,8 +97,8 @@ def main() -> int:
 
 def vector_rows(reps: int) -> None:
     """Unreal's base colour (quantize 8, sRGB EOTF) and biased normal (quantize 10, bias,
-    normalize) from half GBufferC and GBufferA through decode's chain, against a read-only
-    pass over the three half components and the same ops in numpy (normalize by the oracle)."""
+    normalize fused with the gather) from half GBufferC and GBufferA through decode's chain, against
+    a read-only pass over the three half components and the same ops in numpy (normalize by the oracle)."""
     import tempfile
     from pathlib import Path
 
@@ -124,7 +128,6 @@ def vector_rows(reps: int) -> None:
         target = raw[spec.target]
         codes = np.concatenate([target.stored[c].view(np.uint16).reshape(-1) for c in spec.components])
         read_codes(codes, numba.get_num_threads())
-        floor = median_ms(lambda: read_codes(codes, numba.get_num_threads()), reps)
 
         def numpy_path(spec=spec, target=target) -> np.ndarray:
             values = np.stack([target.stored[c].astype(np.float32) for c in spec.components], axis=-1)
@@ -139,7 +142,7 @@ def vector_rows(reps: int) -> None:
             return decode_module._run_chain(spec, target, {}, name)
 
         assert np.abs(fast() - numpy_path()).max() <= 2e-7
-        t_fast = median_ms(fast, reps)
+        floor, t_fast = side_by_side_ms([lambda: read_codes(codes, numba.get_num_threads()), fast], reps)
         t_slow = median_ms(numpy_path, max(3, reps // 3))
         label = f"{name} ({', '.join(c.op for c in spec.ops)})"
         print(f"{label:>34} {t_fast:>9.2f} {t_fast / floor:>12.2f} {t_slow:>9.2f} {t_slow / t_fast:>12.2f}   "

@@ -285,14 +285,15 @@ def _materialise(spec: ChannelSpec, raw: RawTarget, camera: Mapping[str, float],
     return arr.astype(coded.dtype, copy=False)
 
 
-def _by_component_tables(spec: ChannelSpec, raw: RawTarget,
-                         camera: Mapping[str, float]) -> tuple[AnyArray | None, int]:
+def _by_component_tables(spec: ChannelSpec, raw: RawTarget, camera: Mapping[str, float],
+                         where: str = "") -> tuple[AnyArray | None, int]:
     """A vector channel's leading element-wise float ops (quantize, unorm_to_snorm,
     srgb_to_linear...) applied through one code table per component, and how many ops that
     covers; (None, 0) when they cannot be. Element-wise ops decode each element as they would
     alone (tests/fuzz holds them to it), so the values are the array path's, about 50x
-    sooner for base colour's sRGB EOTF (bench_decode.py). A code the chain refuses sends the
-    channel down the array path, which names it."""
+    sooner for base colour's sRGB EOTF (bench_decode.py). An op right after them that offers
+    ``from_tables`` (normalize) runs in the same pass as the gather and is covered too. A code
+    the chain refuses sends the channel down the array path, which names it."""
     if len(spec.components) < 2:
         return None, 0
     n = 0
@@ -328,12 +329,25 @@ def _by_component_tables(spec: ChannelSpec, raw: RawTarget,
         planes.append(codes)
     if len({(c.dtype, c.shape) for c in planes}) != 1:
         return None, 0
+    if n < len(spec.ops):
+        call = spec.ops[n]
+        op = OPS[call.op]
+        if op.from_tables is not None and op.in_components in (None, len(planes)) and "float" in op.in_kind:
+            try:
+                value = op.from_tables(tables, planes, call.resolve(dict(camera)))
+            except OpInputError as err:
+                raise _op_failed(where, n, call.op, raw, err) from err
+            return (None, 0) if value is None else (value, n + 1)
     value, refused = gather_components(tables, planes)
     return (None, 0) if refused else (value, n)
 
 
+def _op_failed(where: str, i: int, op: str, raw: RawTarget, err: OpInputError) -> InvalidPixelsError:
+    return InvalidPixelsError(f"{where}: decode[{i}] ({op}) on {raw.path}: {err}")
+
+
 def _run_chain(spec: ChannelSpec, raw: RawTarget, camera: Mapping[str, float], where: str) -> AnyArray:
-    value, done = _by_component_tables(spec, raw, camera)
+    value, done = _by_component_tables(spec, raw, camera, where)
     if value is None:
         value = _source(spec, raw)
     for i, call in enumerate(spec.ops[done:], start=done):
@@ -346,7 +360,7 @@ def _run_chain(spec: ChannelSpec, raw: RawTarget, camera: Mapping[str, float], w
         try:
             value = op.decode(value, call.resolve(dict(camera)))
         except OpInputError as err:
-            raise InvalidPixelsError(f"{where}: decode[{i}] ({call.op}) on {raw.path}: {err}") from err
+            raise _op_failed(where, i, call.op, raw, err) from err
     canon = CHANNELS[spec.name]
     if canon.is_integer:
         top = int(value.max(initial=0))

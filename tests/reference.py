@@ -280,6 +280,18 @@ def normalize3_reference(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return out, length
 
 
+def gather_normalize3_reference(tables: list[np.ndarray], codes: list[np.ndarray], sample_step: int
+                                ) -> tuple[np.ndarray, bool, np.ndarray, np.ndarray]:
+    """Oracle for :func:`gbuftools.kernels.gather_normalize3`: each component indexed out of its
+    table and stacked, normalize3_reference of that, and every sample_step-th vector and length."""
+    v = np.stack([np.asarray(t, np.float32)[c] for t, c in zip(tables, codes, strict=True)], axis=-1)
+    with np.errstate(over="ignore", invalid="ignore"):  # tables may hold inf, huge values and NaN
+        out, length = normalize3_reference(v)
+    rows = v.reshape(-1, 3)[::sample_step] if sample_step else np.zeros((0, 3), np.float32)
+    lengths = length.reshape(-1)[::sample_step] if sample_step else np.zeros(0, np.float32)
+    return out, bool(np.isnan(v).any()), np.ascontiguousarray(rows.T), lengths
+
+
 def vector_stats_reference(x: np.ndarray, valid: np.ndarray) -> tuple[int, float, float, int]:
     """Oracle for :func:`gbuftools.kernels.vector_stats`, on the valid pixels copied out."""
     sel = np.asarray(x, np.float32)[valid]

@@ -29,6 +29,7 @@ __all__ = [
     "gather_codes",
     "gather_components",
     "gather_int",
+    "gather_normalize3",
     "int_range",
     "interval_keep",
     "masked_stats",
@@ -559,6 +560,49 @@ def normalize3(v: NDArray[np.float32], *, n_threads: int | None = None) -> tuple
     with _threads_ctx(_thread_count(n_threads)) as n:
         normalize_kernel(flat, out, length, n)
     return out.reshape(v.shape), length.reshape(v.shape[:-1])
+
+
+def gather_normalize3(tables: list[NDArray[np.float32]], codes: list[NDArray[Any]], *, sample_step: int = 0,
+                      block: int = 16384, n_threads: int | None = None) -> tuple[NDArray[np.float32], bool,
+                                                                                NDArray[np.float32],
+                                                                                NDArray[np.float32]]:
+    """:func:`normalize3` of the vectors ``v[..., c] = tables[c][codes[c]]`` in one pass, without
+    making ``v``: ``(out, any refused, sample_v, sample_len)``. Tables are float32 with NaN for
+    refused codes (``out`` is then meaningless); three code arrays share one shape and one type,
+    uint8 or uint16. With ``sample_step`` s > 0, ``sample_v[c]`` and ``sample_len`` are
+    ``v[..., c]`` and ``|v|`` at flat pixels 0, s, 2s, ... (``v.reshape(-1, 3)[::s, c]``); else
+    they are empty. ``block`` pixels are gathered at a time into per-thread planes, which the
+    default keeps within a core's L2 cache while it makes few blocks; the result is the same for
+    every value."""
+    from gbuftools.kernels._normals import gather_normalize_kernel
+
+    if len(tables) != 3 or len(codes) != 3:
+        raise ValueError(f"tables, codes: expected three of each, found {len(tables)} and {len(codes)}")
+    kind, shape = codes[0].dtype, codes[0].shape
+    if kind not in (np.uint8, np.uint16) or any(c.dtype != kind or c.shape != shape for c in codes):
+        raise TypeError(f"codes: expected uint8 or uint16 arrays of one type and shape, found "
+                        f"{[(str(c.dtype), c.shape) for c in codes]}")
+    for i, t in enumerate(tables):
+        _check_array(f"tables[{i}]", t, np.float32, 1, "(codes,)")
+        if t.shape[0] < np.iinfo(kind).max + 1:
+            raise ValueError(f"tables[{i}]: needs {np.iinfo(kind).max + 1} entries for {kind} codes, "
+                             f"found {t.shape[0]}")
+    if isinstance(sample_step, (bool, np.bool_)) or operator.index(sample_step) < 0:
+        raise ValueError(f"sample_step: expected a whole number >= 0, found {sample_step!r}")
+    if isinstance(block, (bool, np.bool_)) or operator.index(block) < 1:
+        raise ValueError(f"block: expected a whole number >= 1, found {block!r}")
+    flat = tuple(_readonly(np.ascontiguousarray(c).reshape(-1)) for c in codes)
+    n = flat[0].shape[0]
+    n_samples = -(-n // sample_step) if sample_step else 0
+    out = np.empty(3 * n, np.float32)
+    sample_v = np.empty((3, n_samples), np.float32)
+    sample_len = np.empty(n_samples, np.float32)
+    bad = np.zeros(_thread_count(n_threads), np.bool_)
+    scratch = np.empty((bad.shape[0], 3, min(block, max(n, 1))), np.float32)
+    with _threads_ctx(bad.shape[0]):
+        gather_normalize_kernel(tuple(_readonly(t) for t in tables), flat, out, scratch, int(sample_step), sample_v,
+                                sample_len, bad)
+    return out.reshape(*shape, 3), bool(bad.any()), sample_v, sample_len
 
 
 def classify_planes_lut(

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -80,6 +80,11 @@ class OpSpec:
     # still valid (inf, -inf when none), without making decode(x); it raises OpInputError
     # where decode would. It lets a channel that only defines validity skip its array.
     keep_finite: Callable[[AnyArray, Mapping[str, Any], AnyArray], tuple[float, float]] | None = None
+    # For vector ops whose input comes through one code table per component (the element-wise
+    # ops before them evaluated over every stored code): ``from_tables(tables, codes, params)``
+    # is decode of the vector ``tables[c][codes[c]]`` in the pass that gathers it, or None when
+    # a code is refused (NaN in its table); it raises OpInputError where decode would.
+    from_tables: Callable[[Sequence[AnyArray], Sequence[AnyArray], Mapping[str, Any]], AnyArray | None] | None = None
 
     def output_components(self, n: int) -> int:
         return n if self.out_components is None else self.out_components
@@ -294,20 +299,65 @@ def _normalize_decode(x: AnyArray, p: Mapping[str, Any]) -> AnyArray:
     out, length = normalize3(v)
     tolerance = p.get("unit_tolerance", 0.0)
     if tolerance:
-        # Stored biased-XYZ normals are unit length up to quantisation; other data in
-        # the same target (an octahedral pair, say) is not. Cleared texels (-1, -1, -1)
-        # are left out, so a sky-heavy frame is not mistaken for such data.
-        flat_v, flat_len = v.reshape(-1, 3), length.reshape(-1)
-        step = max(1, flat_len.shape[0] // UNIT_CHECK_SAMPLES)
-        sample_v, sample_len = flat_v[::step], flat_len[::step]
-        stored = sample_len[~np.all(sample_v == -1, axis=-1)]
-        if stored.size and float(np.median(np.abs(stored - 1))) > tolerance:
-            raise OpInputError(
-                f"normalize: the stored vectors are not unit length (median |length - 1| = "
-                f"{float(np.median(np.abs(stored - 1))):.3g} > {tolerance}, over {stored.size} evenly "
-                "spaced pixels): this target does not hold biased-XYZ normals (an octahedral encoding, "
-                "such as Unreal's mobile deferred GBufferA, or another layout)")
+        step = _unit_check_step(length.size)
+        rows = v.reshape(-1, 3)[::step]
+        _check_unit_length([rows[:, c] for c in range(3)], length.reshape(-1)[::step], tolerance)
     return out
+
+
+def _normalize_from_tables(tables: Sequence[AnyArray], codes: Sequence[AnyArray],
+                           p: Mapping[str, Any]) -> AnyArray | None:
+    from gbuftools.kernels import gather_normalize3
+
+    tolerance = p.get("unit_tolerance", 0.0)
+    step = _unit_check_step(codes[0].size) if tolerance else 0
+    out, refused, sample_v, sample_len = gather_normalize3(list(tables), list(codes), sample_step=step)
+    if refused:
+        return None
+    if tolerance:
+        _check_unit_length(sample_v, sample_len, tolerance)
+    return out
+
+
+def _unit_check_step(n: int) -> int:
+    """The stride between the pixels the unit-length check looks at."""
+    return max(1, n // UNIT_CHECK_SAMPLES)
+
+
+def _check_unit_length(components: Sequence[AnyArray], lengths: AnyArray, tolerance: float) -> None:
+    """Refuse vectors whose median |length - 1| over the sampled pixels exceeds ``tolerance``;
+    ``components`` holds the x, y, z of the sampled vectors, ``lengths`` their lengths.
+
+    Stored biased-XYZ normals are unit length up to quantisation; other data in the same
+    target (an octahedral pair, say) is not. Cleared texels (-1, -1, -1) are left out, so a
+    sky-heavy frame is not mistaken for such data."""
+    # One comparison per component: np.all over a last axis of three is a slow reduction.
+    cleared = functools.reduce(np.logical_and, [c == -1 for c in components])
+    stored = lengths[~cleared]
+    if not stored.size:
+        return
+    deviation = np.abs(stored - 1)
+    if _median_exceeds(deviation, tolerance):
+        raise OpInputError(
+            f"normalize: the stored vectors are not unit length (median |length - 1| = "
+            f"{float(np.median(deviation)):.3g} > {tolerance}, over {stored.size} evenly "
+            "spaced pixels): this target does not hold biased-XYZ normals (an octahedral encoding, "
+            "such as Unreal's mobile deferred GBufferA, or another layout)")
+
+
+def _median_exceeds(x: AnyArray, limit: float) -> bool:
+    """``float(np.median(x)) > limit`` for a non-empty float array, from a count where that
+    decides it, which it does but at a tie: a count is one pass, np.median a partition.
+
+    With c of the m values above the limit, the median (the middle value, or the mean of the
+    two middle ones, which lies between them) exceeds it when 2c > m and does not when 2c < m;
+    at 2c = m, where the two middle values straddle the limit, with a NaN (which np.median
+    returns), or with a limit so large that the mean of two values below it can overflow to
+    inf in x's type, np.median decides."""
+    above = 2 * int(np.count_nonzero(x.astype(np.float64) > limit))
+    if above != x.size and limit <= float(np.finfo(x.dtype).max) / 2 and not np.isnan(x).any():
+        return above > x.size
+    return float(np.median(x)) > limit
 
 
 def _normalize_encode(x: AnyArray, _: Mapping[str, Any]) -> AnyArray:
@@ -324,6 +374,7 @@ _register(OpSpec(
                   "(0: no check)", required=False, default=0.0, lo=0.0),),
     decode=_normalize_decode,
     encode=_normalize_encode,
+    from_tables=_normalize_from_tables,
 ))
 
 

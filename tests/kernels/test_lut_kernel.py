@@ -195,3 +195,32 @@ def test_gather_components_equals_indexing_each_table(seed: int, n_threads: int,
     assert not refused
     tables[-1][codes[-1][0, 0]] = np.nan
     assert gather_components(tables, codes, n_threads=n_threads)[1]
+
+
+@given(st.integers(0, 2**32 - 1), st.integers(1, 4), st.sampled_from([np.uint8, np.uint16]), st.integers(0, 40),
+       st.integers(1, 70))
+def test_gather_normalize_equals_gathering_then_normalizing(seed: int, n_threads: int, dtype: type, step: int,
+                                                            block: int) -> None:
+    from gbuftools.kernels import gather_normalize3
+    from tests.reference import gather_normalize3_reference
+
+    rng = np.random.default_rng(seed)
+    size = np.iinfo(dtype).max + 1
+    tables = [rng.uniform(-1, 1, size).astype(np.float32) for _ in range(3)]
+    # Code 0 is a cleared texel in every component, code 1 zero; the rest of the specials
+    # (a square that underflows, infinities, the largest float, a subnormal) land anywhere.
+    specials = np.array([-0.0, 1e-30, np.inf, -np.inf, 3.4e38, 1e-45], np.float32)
+    for t in tables:
+        t[0], t[1] = -1, 0
+        t[rng.integers(2, size, specials.size)] = specials
+    shape = (int(rng.integers(1, 30)), int(rng.integers(1, 30)))
+    cleared, zero = rng.random(shape) < 0.2, rng.random(shape) < 0.1
+    codes = [np.where(cleared, 0, np.where(zero, 1, rng.integers(0, size, shape))).astype(dtype) for _ in range(3)]
+    if rng.random() < 0.5:
+        tables[int(rng.integers(0, 3))][codes[0].flat[int(rng.integers(0, codes[0].size))]] = np.nan
+    got = gather_normalize3(tables, codes, sample_step=step, block=block, n_threads=n_threads)
+    want = gather_normalize3_reference(tables, codes, step)
+    assert got[0].shape == (*shape, 3) and got[1] == want[1]
+    for a, b in zip(got[::2], want[::2], strict=True):
+        assert np.array_equal(a, b, equal_nan=True)
+    assert np.array_equal(got[3], want[3], equal_nan=True)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
@@ -92,6 +92,22 @@ def test_normalize_gives_unit_vectors_and_keeps_zero(v: np.ndarray) -> None:
     nonzero = length > 1e-6
     assert np.allclose(unit[nonzero], 1.0, atol=1e-6)
     assert np.all(out[length == 0] == 0)
+
+
+@given(hnp.arrays(np.float32, st.integers(1, 40), elements=st.sampled_from(
+    [0.0, 0.04, 0.05, 0.0500001, 0.06, 1.0, 3e38, np.inf, np.nan]).map(np.float32)),
+    st.sampled_from([0.05, 0.04, 0.0, 3.2e38]))
+@example(np.array([0.04, 0.06], np.float32), 0.05)  # middle values straddling the limit, their mean above it
+@example(np.array([0.0, 0.06], np.float32), 0.05)  # and below it
+@example(np.array([0.0, 0.06, 0.06], np.float32), 0.05)
+@example(np.array([0.0, 0.0, 0.06], np.float32), 0.05)
+@example(np.array([3e38, 3e38], np.float32), 3.2e38)  # below the limit, their mean inf
+def test_the_unit_check_median_decides_as_np_median(x: np.ndarray, limit: float) -> None:
+    # Ties, values on either side of a limit that float32 cannot hold, overflow, infinities and NaN.
+    from gbuftools.profiles.ops import _median_exceeds
+
+    with np.errstate(over="ignore"):
+        assert _median_exceeds(x, limit) == (float(np.median(x)) > limit)
 
 
 def test_srgb_known_values() -> None:

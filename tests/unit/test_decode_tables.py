@@ -48,7 +48,8 @@ def test_table_and_array_paths_agree_bit_for_bit(dump: str, monkeypatch: pytest.
 def test_vector_channels_through_per_component_tables_equal_the_array_path(dump: str,
                                                                            monkeypatch: pytest.MonkeyPatch) -> None:
     # base_color's quantize + sRGB and normal's quantize + bias run per component through code
-    # tables; the values are those of the ops on the whole stacked array, bit for bit.
+    # tables, normal's normalize in the same pass; the values are those of the ops on the whole
+    # stacked array, bit for bit.
     capture = open_capture(ROOT / "sample_dumps" / dump, DUMPS[dump].profile)
     vectors = [n for n, spec in capture.profile.channels.items() if len(spec.components) > 1]
     fast = capture.read(capture.frames[1])
@@ -202,3 +203,59 @@ def test_unorm_data_saved_as_float_decodes_through_codes(bits: int, op: str, tmp
     bad = x.copy()
     bad[3, 4] = 1.5
     assert decode_module._decode_by_table(spec, raw_of(bad), {}) is None
+
+
+@pytest.mark.parametrize("storage", [np.float16, np.float32])
+@pytest.mark.parametrize("bits", [8, 10])
+@pytest.mark.parametrize("data", ["unit", "sky", "octahedral", "xy_cleared", "nan"])
+def test_normalize_fused_with_the_gather_decodes_and_refuses_as_the_array_path(
+        storage: type, bits: int, data: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """quantize, unorm_to_snorm and a unit-length-checked normalize through the component tables
+    and one fused pass: the array path's values bit for bit (cleared texels and short vectors
+    included), its unit-length refusal with the same message, and a refused code still sent
+    down the array path, whose error names it."""
+    from gbuftools.errors import InvalidPixelsError
+    from gbuftools.io import pick_target, read_image_file, write_exr
+    from gbuftools.profiles.schema import ChannelSpec, OpCall
+
+    rng = np.random.default_rng(bits)
+    n = rng.normal(size=(37, 41, 3))
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    if data == "octahedral":
+        # Unreal's mobile deferred layout: an octahedral pair in R, G and a constant B.
+        n[..., :2] = n[..., :2] / np.abs(n).sum(-1, keepdims=True)
+        n[..., 2] = 0
+    scale = 2**bits - 1
+    biased = np.round((n * 0.5 + 0.5) * scale) / scale
+    biased[rng.random(n.shape[:2]) < (0.8 if data == "sky" else 0.1)] = 0  # cleared texels, -1 after the bias
+    biased[rng.random(n.shape[:2]) < 0.05] = np.round(0.5 * scale) / scale  # the shortest vectors the codes hold
+    if data == "xy_cleared":
+        # (-1, -1, ~0) is no cleared texel: counted, it is too long for a unit normal.
+        biased[rng.random(n.shape[:2]) < 0.6] = (0, 0, np.round(0.5 * scale) / scale)
+    if data == "nan":
+        biased[5, 7, 1] = np.nan
+    write_exr(tmp_path / "t.exr", {c: biased[..., i].astype(storage) for i, c in enumerate("RGB")})
+    raw = pick_target(read_image_file(tmp_path / "t.exr"), ("R", "G", "B"), name="T")
+    ops = (OpCall("quantize", (("bits", bits),)), OpCall("unorm_to_snorm", ()),
+           OpCall("normalize", (("unit_tolerance", 0.05),)))
+    spec = ChannelSpec(name="normal", target="T", components=("R", "G", "B"), ops=ops, when=(), note="")
+
+    def chain() -> np.ndarray | str:
+        try:
+            return decode_module._run_chain(spec, raw, {}, "frame f: channel normal")
+        except InvalidPixelsError as err:
+            return str(err)
+
+    fast = chain()
+    if data in ("unit", "sky"):
+        assert decode_module._by_component_tables(spec, raw, {}, "")[1] == len(ops)  # the fused pass ran
+    if data in ("octahedral", "xy_cleared"):
+        with pytest.raises(InvalidPixelsError, match="not unit length"):  # refused in the fused pass
+            decode_module._by_component_tables(spec, raw, {}, "frame f: channel normal")
+    monkeypatch.setattr(decode_module, "_by_component_tables", lambda *_: (None, 0))
+    slow = chain()
+    if data in ("unit", "sky"):
+        assert isinstance(fast, np.ndarray) and fast.dtype == slow.dtype and np.array_equal(fast, slow)
+    else:
+        assert fast == slow
+        assert ("decode[0] (quantize)" if data == "nan" else "decode[2] (normalize)") in fast
