@@ -173,30 +173,60 @@ def int_range(x: NDArray[np.int32], parts: NDArray[np.int64]) -> None:
 
 
 @njit(**NJIT)
+def _order_key(b: np.int32) -> np.int32:
+    """A float32's bits as an int32 whose order is the float order (see _span_stats)."""
+    return b ^ ((b >> 31) & np.int32(0x7FFFFFFF))
+
+
+@njit(**NJIT)
 def _span_vector_stats(x: NDArray[np.float32], valid: NDArray[np.bool_], out: NDArray[np.float64]) -> None:
+    # Branch-free, with min and max kept as integer order keys: a float min/max chain through
+    # one accumulator is not vectorised without fastmath, and with a branch per pixel and per
+    # component this pass cost more than the decode before it (bench_end_to_end's "+n +bc" rows).
+    # Three components (normals, colours) get a loop of their own.
     nan_pixels = 0
     short = 0
-    lo = np.inf
-    hi = -np.inf
+    lo = np.int32(0x7FFFFFFF)
+    hi = np.int32(-0x80000000)
+    top = np.int32(0x7FFFFFFF)
+    bottom = np.int32(-0x80000000)
     quarter = np.float32(0.25)
-    for i in range(x.shape[0]):
-        if not valid[i]:
-            continue
-        has_nan = False
-        squares = np.float32(0.0)
-        for c in range(x.shape[1]):
-            v = x[i, c]
-            if v != v:
-                has_nan = True
-                continue
-            lo = min(lo, np.float64(v))
-            hi = max(hi, np.float64(v))
-            squares += v * v
-        nan_pixels += has_nan
-        short += (not has_nan) and squares < quarter
+    bits = x.view(np.int32)
+    if x.shape[1] == 3:
+        for i in range(x.shape[0]):
+            ok = valid[i]
+            a = x[i, 0]
+            b = x[i, 1]
+            c = x[i, 2]
+            ka = _order_key(bits[i, 0])
+            kb = _order_key(bits[i, 1])
+            kc = _order_key(bits[i, 2])
+            ta = ok & (a == a)
+            tb = ok & (b == b)
+            tc = ok & (c == c)
+            lo = min(lo, min(ka if ta else top, min(kb if tb else top, kc if tc else top)))
+            hi = max(hi, max(ka if ta else bottom, max(kb if tb else bottom, kc if tc else bottom)))
+            numbers = (a == a) & (b == b) & (c == c)
+            nan_pixels += np.int64(ok & ~numbers)
+            # With a NaN component the sum is NaN and the pixel is not counted short anyway.
+            short += np.int64(ok & numbers & ((a * a + b * b) + c * c < quarter))
+    else:
+        for i in range(x.shape[0]):
+            ok = valid[i]
+            numbers = True
+            squares = np.float32(0.0)
+            for k in range(x.shape[1]):
+                v = x[i, k]
+                key = _order_key(bits[i, k])
+                take = ok & (v == v)
+                numbers &= v == v
+                lo = min(lo, key if take else top)
+                hi = max(hi, key if take else bottom)
+                squares += v * v
+            nan_pixels += np.int64(ok & ~numbers)
+            short += np.int64(ok & numbers & (squares < quarter))
     out[0] = nan_pixels
-    out[1] = lo
-    out[2] = hi
+    out[1], out[2] = _unkey(lo, hi)
     out[3] = short
 
 

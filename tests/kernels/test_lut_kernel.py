@@ -177,7 +177,9 @@ def test_vector_stats_kernel_equals_the_numpy_oracle(seed: int, n_threads: int, 
     x = rng.uniform(-1, 1, (*shape, components)).astype(np.float32)
     x[rng.random(x.shape) < 0.05] = np.nan
     x[rng.random(shape) < 0.1] *= np.float32(0.1)  # short vectors
-    valid = rng.random(shape) < 0.7
+    # Infinities and signed zeros, which the kernel orders by their bits.
+    x[rng.random(x.shape) < 0.03] = rng.choice(np.array([np.inf, -np.inf, 0.0, -0.0], np.float32))
+    valid = rng.random(shape) < rng.choice([0.0, 0.7, 1.0])
     assert vector_stats(x, valid, n_threads=n_threads) == vector_stats_reference(x, valid)
 
 
