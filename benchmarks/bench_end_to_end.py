@@ -15,12 +15,11 @@ what a dataset export or a decode reads besides the rules' channels). Absolute t
 shared machines; ratios are measured in one run.
 
 The synthetic scene's materials vary smoothly, so its targets compress far better than a real
-capture's (GBufferB about 18:1 under ZIP), which makes the bare read cheap and the ratio harsh.
-The "textured" rows add to every geometry pixel's roughness, base colour and normal a grain of
-up to +-2 codes (8-bit, and 10-bit for the normal), the detail a material texture sampled at
-about a texel per pixel carries; their ZIP read is nearer the reference frames of
-shared/reference/perf_notes.md (87 ms for four RGBA half targets on 2 threads). The "MB on
-disk" column shows how well each set compresses.
+capture's (the "MB on disk" column, against 16.6 MB per uncompressed RGBA half target), which
+makes the bare read cheap and the ratio harsh. The "textured" rows add to every geometry pixel's
+roughness, base colour and normal a grain of up to +-2 stored codes (8-bit, sRGB-encoded for the
+base colour, and 10-bit for the normal), the detail a material texture sampled at about a texel
+per pixel carries; metallic, specular and the ids stay flat, as they mostly are in real captures.
 """
 
 
@@ -39,6 +38,7 @@ from gbuftools.encode import encode
 from gbuftools.io.exr import _threads_for
 from gbuftools.pipeline import open_capture, score_frame, warm_up
 from gbuftools.profiles import load_profile
+from gbuftools.profiles.ops import OPS
 from gbuftools.rules import load_rules
 from gbuftools.sample_dumps import scene_channels
 from gbuftools.synthetic import render_scene
@@ -48,15 +48,19 @@ RULES = ROOT / "examples" / "rules" / "sample_scene.toml"
 
 def textured(channels: dict[str, np.ndarray], seed: int) -> dict[str, np.ndarray]:
     """The channels with per-pixel texture grain on geometry: roughness and base colour moved by
-    up to 2 of their 8-bit codes, the normal by up to 2 of its 10-bit codes (then renormalised)."""
+    up to 2 of their stored 8-bit codes (base colour's sRGB codes, so dark colours move as little
+    as bright ones), the normal by up to 2 of its 10-bit codes (then renormalised)."""
     rng = np.random.default_rng(seed)
     out = dict(channels)
     geometry = channels["shading_model"] != 0
+    srgb = OPS["srgb_to_linear"]
     for name in ("roughness", "base_color"):
         v = channels[name]
+        stored = srgb.encode(v, {}) if name == "base_color" else v
         step = rng.integers(-2, 3, v.shape).astype(np.float32) / 255
         grain = np.where(geometry if v.ndim == 2 else geometry[..., None], step, 0)
-        out[name] = np.clip(v + grain, 0, 1).astype(v.dtype)
+        moved = np.clip(stored + grain, 0, 1)
+        out[name] = (srgb.decode(moved, {}) if name == "base_color" else moved).astype(v.dtype)
     normal = channels["normal"]
     moved = normal[geometry] + rng.integers(-2, 3, (int(geometry.sum()), 3)) / 511.5
     out["normal"] = normal.copy()

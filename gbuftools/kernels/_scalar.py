@@ -181,9 +181,9 @@ def _order_key(b: np.int32) -> np.int32:
 @njit(**NJIT)
 def _span_vector_stats(x: NDArray[np.float32], valid: NDArray[np.bool_], out: NDArray[np.float64]) -> None:
     # Branch-free, with min and max kept as integer order keys: a float min/max chain through
-    # one accumulator is not vectorised without fastmath, and with a branch per pixel and per
-    # component this pass cost more than the decode before it (bench_end_to_end's "+n +bc" rows).
-    # Three components (normals, colours) get a loop of their own.
+    # one accumulator is not vectorised without fastmath, and a branch per pixel and per
+    # component stops vectorisation too. Three components (normals, colours) get a loop of their
+    # own. Keys order -0.0 below 0.0, so the sign of a zero bound is not that of the first zero.
     nan_pixels = 0
     short = 0
     lo = np.int32(0x7FFFFFFF)

@@ -177,8 +177,10 @@ def test_vector_stats_kernel_equals_the_numpy_oracle(seed: int, n_threads: int, 
     x = rng.uniform(-1, 1, (*shape, components)).astype(np.float32)
     x[rng.random(x.shape) < 0.05] = np.nan
     x[rng.random(shape) < 0.1] *= np.float32(0.1)  # short vectors
-    # Infinities and signed zeros, which the kernel orders by their bits.
-    x[rng.random(x.shape) < 0.03] = rng.choice(np.array([np.inf, -np.inf, 0.0, -0.0], np.float32))
+    # Infinities and signed zeros, which the kernel orders by their bits (a zero bound's sign is
+    # not compared: -0.0 == 0.0, and numpy's min keeps whichever zero it meets first).
+    special = rng.random(x.shape) < 0.03
+    x[special] = rng.choice(np.array([np.inf, -np.inf, 0.0, -0.0], np.float32), size=int(special.sum()))
     valid = rng.random(shape) < rng.choice([0.0, 0.7, 1.0])
     assert vector_stats(x, valid, n_threads=n_threads) == vector_stats_reference(x, valid)
 
