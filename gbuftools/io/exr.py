@@ -48,6 +48,19 @@ def _threads_for(path: Path) -> int:
     return 1 if str(header.get("compression", "")).endswith("NO_COMPRESSION") else threads
 
 
+def _refuse_unless_exr(path: Path) -> None:
+    """Raise naming what a file that OpenEXR could not read starts with, if not the EXR magic
+    number. Checked only then: OpenEXR refuses such a file itself, and opening every file of
+    every frame a second time just to look is a cost paid on the files that are fine."""
+    try:
+        with path.open("rb") as fh:
+            head = fh.read(4)
+    except OSError:
+        return
+    if head != EXR_MAGIC:
+        raise CaptureError(f"{path}: not an OpenEXR file (starts with {head!r}, expected {EXR_MAGIC!r})")
+
+
 def read_exr(path: Path) -> tuple[dict[str, AnyArray], dict[str, str], dict[str, str]]:
     """Read all channels and string header attributes of an EXR file.
 
@@ -57,10 +70,6 @@ def read_exr(path: Path) -> tuple[dict[str, AnyArray], dict[str, str], dict[str,
     multi-part file each channel name is prefixed with its part's name, and an
     attribute that several parts carry keeps the first part's value.
     """
-    with path.open("rb") as fh:
-        head = fh.read(4)
-    if head != EXR_MAGIC:
-        raise CaptureError(f"{path}: not an OpenEXR file (starts with {head!r}, expected {EXR_MAGIC!r})")
     # When the pixel data is damaged (a truncated file) the binding does not
     # raise: it prints a warning to sys.stdout and returns a file with no parts.
     # Catch that text, so it names the problem here instead of reaching stdout.
@@ -69,8 +78,10 @@ def read_exr(path: Path) -> tuple[dict[str, AnyArray], dict[str, str], dict[str,
         with contextlib.redirect_stdout(printed):
             f = OpenEXR.File(str(path), separate_channels=True, num_threads=_threads_for(path))
     except Exception as err:  # OpenEXR reports every failure as a bare RuntimeError
+        _refuse_unless_exr(path)
         raise CaptureError(f"{path}: corrupt or truncated EXR file ({err})") from err
     if not f.parts or printed.getvalue().strip():
+        _refuse_unless_exr(path)
         detail = " ".join(printed.getvalue().split()) or "no readable part"
         raise CaptureError(f"{path}: corrupt or truncated EXR file ({detail})")
     channels: dict[str, AnyArray] = {}
