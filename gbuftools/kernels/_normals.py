@@ -42,6 +42,18 @@ def octahedral_kernel(p: NDArray[np.float32], out: NDArray[np.float32], n_chunks
                 out[i, 2] = 0
 
 
+@njit(**NJIT)
+def _unit(a: np.float32, b: np.float32, c: np.float32) -> tuple[np.float32, np.float32, np.float32, np.float32]:
+    """(a, b, c) scaled to unit length in float32, and its length: a zero vector stays zero, and
+    one with a NaN component (its length NaN) becomes NaN, so that it is reported as NaN and not
+    as a zero normal. Selects rather than branches, so that loops over it vectorise."""
+    zero = np.float32(0.0)
+    s = np.float32(math.sqrt(a * a + b * b + c * c))
+    scale = s > zero
+    fill = zero if s == s else s
+    return (a / s if scale else fill, b / s if scale else fill, c / s if scale else fill, s)
+
+
 NORMALIZE_SIGNATURE = types.void(types.Array(types.float32, 2, "C", readonly=True),
                                  types.Array(types.float32, 2, "C"), types.Array(types.float32, 1, "C"),
                                  types.int64)
@@ -57,47 +69,21 @@ def normalize_kernel(v: NDArray[np.float32], out: NDArray[np.float32], length: N
     """
     n = v.shape[0]
     step = (n + n_chunks - 1) // n_chunks
-    zero = np.float32(0.0)
     for t in prange(n_chunks):
         for i in range(t * step, min(n, (t + 1) * step)):
-            x = v[i, 0]
-            y = v[i, 1]
-            z = v[i, 2]
-            s = np.float32(math.sqrt(x * x + y * y + z * z))
-            length[i] = s
-            if s > 0:
-                out[i, 0] = x / s
-                out[i, 1] = y / s
-                out[i, 2] = z / s
-            elif s == s:
-                out[i, 0] = zero
-                out[i, 1] = zero
-                out[i, 2] = zero
-            else:
-                out[i, 0] = s
-                out[i, 1] = s
-                out[i, 2] = s
+            out[i, 0], out[i, 1], out[i, 2], length[i] = _unit(v[i, 0], v[i, 1], v[i, 2])
 
 
 @njit(**NJIT)
 def _unit_block(x: NDArray[np.float32], y: NDArray[np.float32], z: NDArray[np.float32],
                 out: NDArray[np.float32]) -> bool:
     """normalize_kernel's arithmetic on component planes, into interleaved ``out`` (3 N,);
-    whether a length was NaN. Selects instead of branches, and planes rather than rows, let
-    LLVM vectorise the square root and the divisions."""
-    zero = np.float32(0.0)
+    whether a length was NaN. Planes rather than rows let LLVM vectorise the square root and
+    the divisions."""
     nan = False
     for i in range(x.shape[0]):
-        a = x[i]
-        b = y[i]
-        c = z[i]
-        s = np.float32(math.sqrt(a * a + b * b + c * c))
+        out[3 * i], out[3 * i + 1], out[3 * i + 2], s = _unit(x[i], y[i], z[i])
         nan |= s != s
-        scale = s > zero
-        fill = zero if s == s else s
-        out[3 * i] = a / s if scale else fill
-        out[3 * i + 1] = b / s if scale else fill
-        out[3 * i + 2] = c / s if scale else fill
     return nan
 
 

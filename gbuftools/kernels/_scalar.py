@@ -72,6 +72,12 @@ def reversed_z(d: NDArray[np.float32], near: np.float32, out: NDArray[np.float32
 
 
 @njit(**NJIT)
+def _order_key(b: np.int32) -> np.int32:
+    """A float32's bits as an int32 whose order is the float order (see _span_stats)."""
+    return b ^ ((b >> 31) & np.int32(0x7FFFFFFF))
+
+
+@njit(**NJIT)
 def _unkey(lo: np.int32, hi: np.int32) -> tuple[float, float]:
     """The floats of a (min, max) pair of order keys (see _span_stats); a neutral key that
     survived means no valid number: +inf / -inf."""
@@ -95,8 +101,7 @@ def _span_stats(x: NDArray[np.float32], valid: NDArray[np.bool_], out: NDArray[n
     hi = np.int32(-0x80000000)
     bits = x.view(np.int32)
     for i in range(x.shape[0]):
-        b = bits[i]
-        key = b ^ ((b >> 31) & np.int32(0x7FFFFFFF))
+        key = _order_key(bits[i])
         nan = x[i] != x[i]
         take = valid[i] and not nan
         count += np.int64(valid[i] and nan)
@@ -127,8 +132,7 @@ def _span_interval_keep(x: NDArray[np.float32], keep_lo: np.float32, keep_hi: np
     bits = x.view(np.int32)
     for i in range(x.shape[0]):
         v = x[i]
-        b = bits[i]
-        key = b ^ ((b >> 31) & np.int32(0x7FFFFFFF))
+        key = _order_key(bits[i])
         # NaN fails every comparison: outside [ok_lo, ok_hi] and never kept. Bitwise & and ~
         # instead of and/not: no short-circuit branches, so the loop vectorises.
         count += np.int64(~((v >= ok_lo) & (v <= ok_hi)) & 1)
@@ -173,12 +177,6 @@ def int_range(x: NDArray[np.int32], parts: NDArray[np.int64]) -> None:
 
 
 @njit(**NJIT)
-def _order_key(b: np.int32) -> np.int32:
-    """A float32's bits as an int32 whose order is the float order (see _span_stats)."""
-    return b ^ ((b >> 31) & np.int32(0x7FFFFFFF))
-
-
-@njit(**NJIT)
 def _span_vector_stats(x: NDArray[np.float32], valid: NDArray[np.bool_], out: NDArray[np.float64]) -> None:
     # Branch-free, with min and max kept as integer order keys: a float min/max chain through
     # one accumulator is not vectorised without fastmath, and a branch per pixel and per
@@ -186,10 +184,9 @@ def _span_vector_stats(x: NDArray[np.float32], valid: NDArray[np.bool_], out: ND
     # own. Keys order -0.0 below 0.0, so the sign of a zero bound is not that of the first zero.
     nan_pixels = 0
     short = 0
-    lo = np.int32(0x7FFFFFFF)
-    hi = np.int32(-0x80000000)
     top = np.int32(0x7FFFFFFF)
     bottom = np.int32(-0x80000000)
+    lo, hi = top, bottom
     quarter = np.float32(0.25)
     bits = x.view(np.int32)
     if x.shape[1] == 3:

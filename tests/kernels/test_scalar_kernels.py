@@ -19,18 +19,13 @@ from tests.reference import (
     unorm_codes_reference,
 )
 
-
-def _f32(*values: float) -> list[np.float32]:
-    # Sampled array elements as float32: hypothesis refuses one the array cannot hold exactly
-    # (1e-45 is stored as 1.4e-45): recent releases raise InvalidArgument rather than round it.
-    return [np.float32(v) for v in values]
-
-
-# Values a capture can hold, and the ones it should not: codes, ties, overshoots, NaN, Inf.
+# Values a capture can hold, and the ones it should not: codes, ties, overshoots, NaN, Inf. Sampled
+# elements are mapped to float32 throughout: hypothesis refuses one a float32 array cannot hold
+# exactly (1e-45 is stored as 1.4e-45); recent releases raise InvalidArgument rather than round it.
 _floats = st.one_of(
     st.floats(-0.0625, 1.0625, width=32),
     st.integers(0, 4095).map(lambda k: np.float32(k / 4095)),
-    st.sampled_from(_f32(np.nan, np.inf, -np.inf, 0.0, -0.0, 1.0, 1.001, -0.001, 0.5 / 255, 2.5 / 255)),
+    st.sampled_from([np.nan, np.inf, -np.inf, 0.0, -0.0, 1.0, 1.001, -0.001, 0.5 / 255, 2.5 / 255]).map(np.float32),
 )
 _arrays = arrays(np.float32, st.integers(0, 300), elements=_floats)
 
@@ -48,7 +43,7 @@ def test_unorm_codes_match_the_oracle_and_the_ops_codes(x: np.ndarray, bits: int
 
 
 _depths = st.one_of(st.floats(0, 1, width=32), st.floats(0.0009765625, 1024, width=32),
-                    st.sampled_from(_f32(0.0, -0.0, -1e-7, np.nan, np.inf, -np.inf, 1e-38, 1e-45)))
+                    st.sampled_from([0.0, -0.0, -1e-7, np.nan, np.inf, -np.inf, 1e-38, 1e-45]).map(np.float32))
 
 
 @settings(max_examples=100, deadline=None)
@@ -75,7 +70,7 @@ def test_masked_stats_match_the_oracle(data: st.DataObject, n: int, threads: int
 @given(data=st.data(), n=st.integers(0, 400), threads=st.integers(1, 3))
 def test_keeping_finite_values_matches_the_oracle(data: st.DataObject, n: int, threads: int) -> None:
     x = data.draw(arrays(np.float32, n, elements=st.one_of(
-        st.floats(-1e6, 1e6, width=32), st.sampled_from(_f32(np.nan, np.inf, -np.inf, 0.0, -0.0, 1e-45)))))
+        st.floats(-1e6, 1e6, width=32), st.sampled_from([np.nan, np.inf, -np.inf, 0.0, -0.0, 1e-45]).map(np.float32))))
     valid = data.draw(arrays(np.bool_, n))
     want_valid, lo, hi = keep_finite_stats_reference(x, valid)
     got = valid.copy()
@@ -93,7 +88,7 @@ _bounds = st.one_of(st.floats(-2, 2, width=32), st.sampled_from([-np.inf, np.inf
 def test_interval_keep_matches_the_oracle(data: st.DataObject, n: int, threads: int,
                                           keep: tuple[float, float], ok: tuple[float, float]) -> None:
     x = data.draw(arrays(np.float32, n, elements=st.one_of(
-        st.floats(-2, 2, width=32), st.sampled_from(_f32(np.nan, np.inf, -np.inf, 0.0, -0.0, 1e-45)))))
+        st.floats(-2, 2, width=32), st.sampled_from([np.nan, np.inf, -np.inf, 0.0, -0.0, 1e-45]).map(np.float32))))
     valid = data.draw(arrays(np.bool_, n))
     want_valid, outside, lo, hi = interval_keep_reference(x, valid, keep, ok)
     got = valid.copy()

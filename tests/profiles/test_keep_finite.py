@@ -23,7 +23,7 @@ from gbuftools.synthetic import render_scene
 _values = st.one_of(
     st.floats(-2, 2, width=32), st.floats(0, 2.0 ** -120, width=32), st.floats(1024.0, 2.0 ** 127, width=32),
     # float32 values: hypothesis refuses an array element the dtype cannot hold exactly.
-    st.sampled_from([np.float32(v) for v in (np.nan, np.inf, -np.inf, 0.0, -0.0, 1e-45, 2.9e-38, 3.4028235e38)]))
+    st.sampled_from([np.nan, np.inf, -np.inf, 0.0, -0.0, 1e-45, 2.9e-38, 3.4028235e38]).map(np.float32))
 
 PARAMS = {
     "reversed_z_to_view_depth": st.fixed_dictionaries({"near": st.one_of(
