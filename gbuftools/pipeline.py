@@ -69,7 +69,8 @@ from gbuftools.manifest import (
     write_manifest,
 )
 from gbuftools.metrics import DEFAULT_BOUNDARY_TOLERANCE, BoundaryCounts, Confusion, boundary_counts
-from gbuftools.profiles import OPS, Profile, discover, load_profile
+from gbuftools.overlay import preview
+from gbuftools.profiles import Profile, discover, load_profile
 from gbuftools.report import FrameResult, Report
 from gbuftools.rules import RuleSet
 
@@ -1413,25 +1414,6 @@ def frame_to_exr_channels(frame: Frame) -> dict[str, AnyArray]:
             out[f"{name}.{comp.upper()}"] = np.ascontiguousarray(arr[..., i])
     out["valid"] = frame.valid.astype(np.uint32)
     return out
-
-
-def preview(frame: Frame, label_map: LabelMap, rules: RuleSet, *, alpha: float = 0.55) -> AnyArray:
-    """Class colours blended over the frame's base colour (sRGB for display), uint8 (H, W, 3)."""
-    h, w = frame.size
-    if "base_color" in frame.channels:
-        base = OPS["srgb_to_linear"].encode(np.clip(frame.channels["base_color"], 0, 1), {})
-    else:
-        base = np.full((h, w, 3), 0.5, np.float32)
-    ids = np.array([c.id for c in rules.classes])
-    order = np.argsort(ids)
-    sorted_ids = ids[order]
-    sorted_colors = (np.array([c.color for c in rules.classes], np.float32) / 255.0)[order]
-    labels = label_map.labels
-    # Ids are sparse (up to 65535): find each pixel's class by binary search.
-    pos = np.clip(np.searchsorted(sorted_ids, labels), 0, len(ids) - 1)
-    hit = (sorted_ids[pos] == labels)[..., None]
-    img = np.where(hit, (1 - alpha) * base + alpha * sorted_colors[pos], base)
-    return np.floor(np.clip(img, 0, 1) * 255 + 0.5).astype(np.uint8)
 
 
 def classes_document(rules: RuleSet) -> dict[str, Any]:

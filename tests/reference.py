@@ -391,3 +391,21 @@ def boundary_counts_reference(pred: np.ndarray, class_ids: np.ndarray, truth: np
         pe, te = edges(p, k), edges(t, k)
         out[k] = (matched(pe, te), pe.sum(), matched(te, pe), te.sum())
     return out
+
+
+def blend_reference(base: np.ndarray | None, labels: np.ndarray, classes: list[tuple[int, tuple[int, int, int]]],
+                    alpha: float) -> np.ndarray:
+    """Oracle for :func:`gbuftools.overlay.blend`: each pixel's sRGB-encoded base colour (the IEC
+    61966-2-1 formula in float64, then float32), blended with its class colour in float32 and
+    rounded to a byte, pixel by pixel through numpy."""
+    h, w = labels.shape
+    linear = np.full((h, w, 3), 0.5, np.float32) if base is None else base.astype(np.float32)
+    v = np.clip(np.where(np.isnan(linear), np.float32(0), linear), 0, 1).astype(np.float64)
+    shown = np.where(v <= 0.0031308, v * 12.92, 1.055 * np.maximum(v, 0.0031308) ** (1 / 2.4) - 0.055)
+    shown = shown.astype(np.float32)
+    out = shown.copy()
+    for class_id, color in classes:
+        hit = labels == class_id
+        paint = np.array(color, np.float32) / np.float32(255)
+        out[hit] = np.float32(1 - alpha) * shown[hit] + np.float32(alpha) * paint
+    return np.floor(np.clip(out, 0, 1) * np.float32(255) + np.float32(0.5)).astype(np.uint8)

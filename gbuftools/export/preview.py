@@ -18,10 +18,10 @@ from gbuftools.errors import CaptureError, OutputError, OutputExistsError
 from gbuftools.frame import Frame
 from gbuftools.io import write_image
 from gbuftools.io.capture import FrameFiles
+from gbuftools.overlay import preview
 from gbuftools.pipeline import (
     Capture,
     open_capture,
-    preview,
     rules_channels,
     score_frame,
     staged_output,

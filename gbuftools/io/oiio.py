@@ -12,6 +12,12 @@ from gbuftools._typing import AnyArray
 from gbuftools.errors import CaptureError, OutputError
 from gbuftools.io._atomic import atomic_path
 
+# zlib's default level with adaptive filtering made writing a frame's labels and preview cost
+# many times the frame's reading and processing, for files a little smaller
+# (benchmarks/bench_write.py prints both). Level 1 with libpng's Sub filter (PNG_FILTER_SUB)
+# is a speed setting, as OpenCV's default PNG level 1 is; other formats ignore these keys.
+PNG_SETTINGS = {"png:compressionLevel": 1, "png:filter": 16}
+
 
 def _config() -> oiio.ImageSpec:
     # G-buffer alpha holds data (ids, flags, AO), not coverage: without this hint
@@ -78,6 +84,8 @@ def write_image(path: Path, pixels: AnyArray) -> None:
     h, w, c = arr.shape
     spec = oiio.ImageSpec(w, h, c, fmt)
     spec.attribute("oiio:UnassociatedAlpha", 1)
+    for key, value in PNG_SETTINGS.items():
+        spec.attribute(key, value)
     with atomic_path(path) as tmp:
         out = oiio.ImageOutput.create(str(tmp))
         if out is None or not out.open(str(tmp), spec):

@@ -37,6 +37,7 @@ __all__ = [
     "normalize3",
     "octahedral_decode",
     "reversed_z_depth",
+    "step_bytes",
     "unorm_codes",
     "vector_stats",
 ]
@@ -700,6 +701,42 @@ def unorm_codes(x: NDArray[np.float32], bits: int, *, dtype: type = np.uint32,
     with _threads_ctx(bad.shape[0]):
         kernel(flat, np.float32(2**bits - 1), out, bad)
     return out.reshape(x.shape), int(bad.sum())
+
+
+def step_bytes(x: NDArray[np.float32], labels: NDArray[np.uint16], row_of: NDArray[np.int32],
+               steps: NDArray[np.float32], knee: float, *, n_threads: int | None = None) -> NDArray[np.uint8]:
+    """Display bytes (..., C) of float components ``x`` (labels.shape + (C,), or (C,) for one
+    colour under every pixel): each component v, clipped to [0, 1] with NaN as 0, becomes the
+    count of entries <= v in ``steps[row_of[label], c, 0 if v <= knee else 1]``.
+
+    ``steps`` (rows, C, 2, 255) holds sorted thresholds: for a function that is non-decreasing
+    on [0, knee] and on (knee, 1], entry m - 1 is the smallest v of its piece mapped to m or
+    more (+inf when none is), and the count is then the function's byte, exactly."""
+    from gbuftools.kernels._overlay import step_bytes as kernel
+
+    labels = _check_array("labels", labels, np.uint16, labels.ndim if isinstance(labels, np.ndarray) else 2,
+                          "(H, W)")
+    _check_array("row_of", row_of, np.int32, 1, "(65536,)")
+    _check_shape("row_of", row_of, (65536,), "one row per uint16 label")
+    _check_array("steps", steps, np.float32, 4, "(rows, C, 2, 255)")
+    if steps.shape[2:] != (2, 255):
+        raise ValueError(f"steps: expected shape (rows, C, 2, 255), found {steps.shape}")
+    components = steps.shape[1]
+    if int(row_of.min()) < 0 or int(row_of.max()) >= steps.shape[0]:
+        raise ValueError(f"row_of: expected rows in [0, {steps.shape[0] - 1}], found "
+                         f"[{int(row_of.min())}, {int(row_of.max())}]")
+    _check_array("x", x, np.float32, x.ndim if isinstance(x, np.ndarray) else 1, "(..., C)")
+    if x.shape == (components,):
+        flat, step = x.reshape(1, components), 0
+    elif x.shape == (*labels.shape, components):
+        flat, step = x.reshape(-1, components), 1
+    else:
+        raise ValueError(f"x: expected shape {(*labels.shape, components)} or ({components},), found {x.shape}")
+    out = np.empty((labels.size, components), np.uint8)
+    n_chunks = _thread_count(n_threads)
+    with _threads_ctx(n_chunks):
+        kernel(flat, step, labels.reshape(-1), row_of, steps, np.float32(knee), out, n_chunks)
+    return out.reshape((*labels.shape, components))
 
 
 def reversed_z_depth(d: NDArray[np.float32], near: float, *,
