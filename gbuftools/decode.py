@@ -246,9 +246,10 @@ def _decode_by_table(spec: ChannelSpec, raw: RawTarget, camera: Mapping[str, flo
     it, and whoever reads the codes checks them against the table's flags (Coded.verify,
     or the table kernel in its classification pass). A marked code then takes the array
     path, whose error, naming ``where`` and ``source``, is the one raised."""
-    key = _table_key(spec, raw, camera)
-    if key is None:
+    plan = _table_plan(spec, raw, camera)
+    if plan is None:
         return None
+    key, table, flags = plan
     stored = raw.stored[spec.components[0]]
     if key[0].startswith("unorm"):
         from gbuftools.kernels import unorm_codes
@@ -259,18 +260,43 @@ def _decode_by_table(spec: ChannelSpec, raw: RawTarget, camera: Mapping[str, flo
             return None  # values the first op refuses: the array path names them
     else:
         codes = np.ascontiguousarray(stored.view(np.uint16) if stored.dtype == np.float16 else stored)
-    try:
-        table = _code_table(key)
-    except OpInputError:
-        return None  # an op without a stated domain refused some code: use the array path
 
     def fail(valid: AnyArray) -> None:
         # The flags are a superset: a NaN the chain passes through is marked, though the
         # array path only objects to it on valid pixels. The array path decides.
         _check_range(spec.name, _run_chain(spec, raw, camera, where), valid, where, source)
 
-    flags = _code_flags(key, spec.name) if _any_flag(key, spec.name) else None
     return Coded(codes, table, _gather, CHANNELS[spec.name].dtype, flags, _count_flags, fail)
+
+
+_Plan = tuple[tuple[Any, ...], AnyArray, AnyArray | None]
+# Per channel spec, stored type and camera: what _decode_by_table needs of its code table,
+# found on a channel's first frame rather than on each (the key alone is a dozen small
+# objects, hashed three times). Entries hold their spec, so an id is not reused under them.
+_PLANS: dict[tuple[int, str, tuple[tuple[str, float], ...]], tuple[ChannelSpec, _Plan | None]] = {}
+
+
+def _table_plan(spec: ChannelSpec, raw: RawTarget, camera: Mapping[str, float]) -> _Plan | None:
+    """``(key, table, flags or None)`` of the channel's code table, or None when its chain
+    has none (see :func:`_table_key`) or an op without a stated domain refused some code."""
+    stored = raw.stored.get(spec.components[0]) if len(spec.components) == 1 else None
+    memo = (id(spec), "" if stored is None else stored.dtype.str, tuple(sorted(camera.items())))
+    hit = _PLANS.get(memo)
+    if hit is not None and hit[0] is spec:
+        return hit[1]
+    key = _table_key(spec, raw, camera)
+    plan = None
+    if key is not None:
+        try:
+            table = _code_table(key)
+        except OpInputError:
+            pass
+        else:
+            plan = (key, table, _code_flags(key, spec.name) if _any_flag(key, spec.name) else None)
+    if len(_PLANS) >= 1024:
+        _PLANS.clear()
+    _PLANS[memo] = (spec, plan)
+    return plan
 
 
 def _materialise(spec: ChannelSpec, raw: RawTarget, camera: Mapping[str, float], where: str,
@@ -405,6 +431,34 @@ def _names(spec: ChannelSpec, raw: RawTarget, side_files: list[str]) -> tuple[di
     return names, ""
 
 
+# Packed keep tables by the identity of the code table and flags they come from, which are
+# cached and read-only (_code_table, _code_flags): entries hold both, so an id is not reused.
+_KEEP_TABLES: dict[tuple[int, int, bool], tuple[AnyArray, AnyArray | None, AnyArray]] = {}
+
+
+def _keep_table(table: AnyArray, flags: AnyArray | None, finite: bool, code_type: np.dtype[Any]) -> AnyArray:
+    """kernels.and_keep's table for a coded channel's validity test (finite, else non-zero)
+    and its marked codes, made once per code table rather than once per frame."""
+    from gbuftools.kernels import pack_keep
+
+    key = (id(table), id(flags), finite)
+    hit = _KEEP_TABLES.get(key)
+    if hit is not None and hit[0] is table and hit[1] is flags:
+        return hit[2]
+    with np.errstate(invalid="ignore"):
+        if finite:
+            keep = np.ones(table.shape, bool) if table.dtype.kind == "u" else np.isfinite(table)
+        else:
+            keep = np.asarray(table != 0, bool)
+    packed = pack_keep(keep, flags, np.iinfo(code_type).max + 1)
+    if table.flags.writeable or (flags is not None and flags.flags.writeable):
+        return packed  # a table someone may still change is not one to remember
+    if len(_KEEP_TABLES) >= 512:
+        _KEEP_TABLES.clear()
+    _KEEP_TABLES[key] = (table, flags, packed)
+    return packed
+
+
 def _valid_mask(profile: Profile, channels: Mapping[str, AnyArray], coded: Mapping[str, Coded],
                 keeps: Mapping[str, Callable[[BoolArray], tuple[float, float]]],
                 shape: tuple[int, int]) -> tuple[BoolArray, set[str], dict[str, tuple[float, float]]]:
@@ -430,13 +484,7 @@ def _valid_mask(profile: Profile, channels: Mapping[str, AnyArray], coded: Mappi
         c = coded.get(name)
         if c is None:
             continue
-        table = c.table
-        with np.errstate(invalid="ignore"):
-            if finite:
-                keep = np.ones(table.shape, bool) if table.dtype.kind == "u" else np.isfinite(table)
-            else:
-                keep = np.asarray(table != 0, bool)
-        if and_keep(valid, c.codes, keep, c.flags, overwrite=fresh):
+        if and_keep(valid, c.codes, packed=_keep_table(c.table, c.flags, finite, c.codes.dtype), overwrite=fresh):
             marked.add(name)
         fresh = False
     arrays = [(n, finite) for n, finite in tests if n not in coded and n not in keeps]

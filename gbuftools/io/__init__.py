@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import errno
+import stat
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -84,6 +85,36 @@ class ImageFile:
 def read_image_file(path: Path) -> ImageFile:
     """Read every channel of an image file in its stored type, with its header attributes."""
     path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix in EXR_EXTENSIONS:
+        from gbuftools.io.exr import read_exr
+        try:
+            # One stat keeps a FIFO or a device named .exr from reaching OpenEXR, which would wait on it.
+            plain = stat.S_ISREG(path.stat().st_mode)
+        except OSError:
+            plain = False
+        if not plain:
+            _refuse_unreadable(path)
+        try:
+            channels, facts, attributes = read_exr(path)
+        except CaptureError:
+            # Why OpenEXR could not read it, when the reason is the file itself; asked only
+            # then, since an open to test permissions costs every good file of every frame.
+            _refuse_unreadable(path)
+            raise
+        return ImageFile(path, channels, facts, attributes)
+    _refuse_unreadable(path)
+    if suffix in OIIO_EXTENSIONS:
+        _check_magic(path, suffix)
+        from gbuftools.io.oiio import read_image
+        channels, facts = read_image(path)
+        return ImageFile(path, channels, facts, {})
+    raise CaptureError(f"{path}: unsupported file type {suffix!r}; expected one of "
+                       f"{', '.join(EXR_EXTENSIONS + OIIO_EXTENSIONS)}")
+
+
+def _refuse_unreadable(path: Path) -> None:
+    """Raise naming a path that is no file, an empty file or one this process may not read."""
     if not path.is_file():
         raise CaptureError(_not_a_file(path))
     try:
@@ -94,18 +125,6 @@ def read_image_file(path: Path) -> ImageFile:
         raise CaptureError(f"{path}: file is empty (0 bytes)")
     if not _readable(path):
         raise CaptureError(f"{path}: permission denied")
-    suffix = path.suffix.lower()
-    if suffix in EXR_EXTENSIONS:
-        from gbuftools.io.exr import read_exr
-        channels, facts, attributes = read_exr(path)
-        return ImageFile(path, channels, facts, attributes)
-    if suffix in OIIO_EXTENSIONS:
-        _check_magic(path, suffix)
-        from gbuftools.io.oiio import read_image
-        channels, facts = read_image(path)
-        return ImageFile(path, channels, facts, {})
-    raise CaptureError(f"{path}: unsupported file type {suffix!r}; expected one of "
-                       f"{', '.join(EXR_EXTENSIONS + OIIO_EXTENSIONS)}")
 
 
 def _not_a_file(path: Path) -> str:

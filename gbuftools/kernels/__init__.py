@@ -36,6 +36,7 @@ __all__ = [
     "narrow_luts",
     "normalize3",
     "octahedral_decode",
+    "pack_keep",
     "reversed_z_depth",
     "step_bytes",
     "unorm_codes",
@@ -430,28 +431,46 @@ def flag_counts(codes: tuple[NDArray[Any], ...], flags: tuple[NDArray[np.uint8],
     return out
 
 
-def and_keep(valid: NDArray[np.bool_], codes: NDArray[Any], keep: NDArray[np.bool_],
-             marks: NDArray[Any] | None = None, *, overwrite: bool = False, n_threads: int | None = None) -> int:
+def pack_keep(keep: NDArray[np.bool_], marks: NDArray[Any] | None, n_codes: int) -> NDArray[np.uint8]:
+    """The table :func:`and_keep` reads: bit 0 set for a code ``keep`` keeps, bit 1 for one
+    ``marks`` marks (non-zero), over the first ``n_codes`` codes (256 or 65536)."""
+    if keep.dtype != np.bool_ or keep.ndim != 1 or keep.shape[0] < n_codes:
+        raise TypeError(f"keep: expected bool with an entry per code ({n_codes}), found {keep.dtype} {keep.shape}")
+    table = keep[:n_codes].astype(np.uint8)
+    if marks is not None:
+        if marks.ndim != 1 or marks.shape[0] < n_codes:
+            raise TypeError(f"marks: expected an entry per code ({n_codes}), found shape {marks.shape}")
+        table |= (marks[:n_codes] != 0).astype(np.uint8) << 1
+    table.flags.writeable = False
+    return table
+
+
+def and_keep(valid: NDArray[np.bool_], codes: NDArray[Any], keep: NDArray[np.bool_] | None = None,
+             marks: NDArray[Any] | None = None, *, packed: NDArray[np.uint8] | None = None,
+             overwrite: bool = False, n_threads: int | None = None) -> int:
     """In place, ``valid &= keep[codes]`` (``valid`` C-contiguous bool, ``keep`` one entry per
     code), or with ``overwrite`` ``valid[...] = keep[codes]`` whatever ``valid`` held (np.empty
     will do); returns how many pixels hold a code that ``marks`` (same length, non-zero =
-    marked) marks, counted in the same pass, or 0 without ``marks``."""
+    marked) marks, counted in the same pass, or 0 without ``marks``. ``packed``, the table
+    :func:`pack_keep` makes of them, stands for both when a caller keeps it across frames."""
     from gbuftools.kernels._gather import and_keep as kernel
 
     codes = _codes_arg(codes)
     if valid.dtype != np.bool_ or not valid.flags.c_contiguous or valid.shape != codes.shape:
         raise TypeError(f"valid: expected C-contiguous bool of shape {codes.shape}")
     n_codes = np.iinfo(codes.dtype).max + 1
-    if keep.dtype != np.bool_ or keep.ndim != 1 or keep.shape[0] < n_codes:
-        raise TypeError(f"keep: expected bool with an entry per {codes.dtype} code, found {keep.dtype} {keep.shape}")
-    table = keep[:n_codes].astype(np.uint8)
-    if marks is not None:
-        if marks.ndim != 1 or marks.shape[0] < n_codes:
-            raise TypeError(f"marks: expected an entry per {codes.dtype} code, found shape {marks.shape}")
-        table |= (marks[:n_codes] != 0).astype(np.uint8) << 1
+    if packed is None:
+        if keep is None:
+            raise TypeError("and_keep: pass keep (and marks), or packed")
+        packed = pack_keep(keep, marks, n_codes)
+    elif keep is not None or marks is not None:
+        raise TypeError("and_keep: pass keep (and marks), or packed, not both")
+    elif packed.dtype != np.uint8 or packed.ndim != 1 or packed.shape[0] != n_codes:
+        raise TypeError(f"packed: expected uint8 with an entry per {codes.dtype} code, found {packed.dtype} "
+                        f"{packed.shape}")
     marked = np.zeros(_thread_count(n_threads), np.int64)
     with _threads_ctx(marked.shape[0]):
-        kernel(valid.reshape(-1), codes.reshape(-1), _readonly(table), marked, overwrite)
+        kernel(valid.reshape(-1), codes.reshape(-1), _readonly(packed), marked, overwrite)
     return int(marked.sum())
 
 

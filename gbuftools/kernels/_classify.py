@@ -500,7 +500,13 @@ def threads(n_chunks: int) -> Iterator[int]:
     restored (numba keeps it per calling thread, so this is safe from a thread pool).
     Yields the chunk count."""
     previous = numba.get_num_threads()
-    numba.set_num_threads(max(1, min(n_chunks, numba.config.NUMBA_NUM_THREADS)))
+    wanted = max(1, min(n_chunks, numba.config.NUMBA_NUM_THREADS))
+    if wanted == previous:
+        # The usual case (the chunk count is the current thread count): each set costs about as
+        # much as a small kernel's launch.
+        yield n_chunks
+        return
+    numba.set_num_threads(wanted)
     try:
         yield n_chunks
     finally:

@@ -131,6 +131,15 @@ def test_flag_counts_and_keep_and_gather_int_match_numpy(dtype: type, threads: i
     marked = kernels.and_keep(out, codes, keep, flags, overwrite=True, n_threads=threads)
     assert marked == int((flags[codes] != 0).sum())
     assert np.array_equal(out, keep[codes])
+    # A packed table kept across frames stands for keep and marks.
+    out = valid.copy()
+    packed = kernels.pack_keep(keep, flags, n_codes)
+    assert kernels.and_keep(out, codes, packed=packed, n_threads=threads) == int((flags[codes] != 0).sum())
+    assert np.array_equal(out, valid & keep[codes])
+    with pytest.raises(TypeError, match="not both"):
+        kernels.and_keep(out, codes, keep, packed=packed)
+    with pytest.raises(TypeError, match="packed: expected uint8 with an entry per"):
+        kernels.and_keep(out, codes, packed=packed[:-1].copy())
     table = rng.integers(-1, 7, n_codes).astype(np.int32)
     assert np.array_equal(kernels.gather_int(table, codes, n_threads=threads), table[codes])
 

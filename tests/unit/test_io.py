@@ -352,6 +352,10 @@ def _bad_file(kind: str, tmp: Path) -> tuple[Path, tuple[str, ...]]:
     if kind == "folder instead of file":
         (tmp / "GBufferA.exr").mkdir()
         return tmp / "GBufferA.exr", ("not a file",)
+    if kind == "named pipe as exr":
+        # OpenEXR would wait forever on a FIFO for bytes no one writes.
+        os.mkfifo(tmp / "GBufferA.exr")
+        return tmp / "GBufferA.exr", ("not a file",)
     if kind == "unsupported extension":
         shutil.copyfile(FRAME / "GBufferB.png", tmp / "GBufferB.jpg")
         return tmp / "GBufferB.jpg", ("unsupported file type '.jpg'", ".exr", ".png")
@@ -364,7 +368,7 @@ def _bad_file(kind: str, tmp: Path) -> tuple[Path, tuple[str, ...]]:
 
 BAD_FILES = ["zero-byte exr", "zero-byte png", "truncated exr", "truncated png", "png bytes in exr",
              "random bytes in exr", "random bytes in png", "missing file", "folder instead of file",
-             "unsupported extension", "data window differs from display window"]
+             "named pipe as exr", "unsupported extension", "data window differs from display window"]
 
 
 @pytest.mark.parametrize("kind", BAD_FILES)
