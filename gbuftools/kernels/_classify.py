@@ -7,6 +7,7 @@ and already validated by :func:`gbuftools.kernels.classify_confusion`.
 from __future__ import annotations
 
 import contextlib
+import functools
 from collections.abc import Iterator
 from typing import Any
 
@@ -288,6 +289,7 @@ def lut_planes_kernel(
     gt: NDArray[np.int32],
     gt_codes: NDArray[np.uint8],
     gt_cells: NDArray[np.int32],
+    word_cells: NDArray[np.int32],
     labels: NDArray[np.uint16],
     conf_parts: NDArray[np.int64],
     flag_word: np.uint64,
@@ -308,7 +310,9 @@ def lut_planes_kernel(
     for wider words). Truth is ``gt`` (class indices) or, when ``gt`` is empty and
     ``gt_codes`` is not, the stored codes of an id channel with ``gt_cells``, the first
     histogram cell of every code's class (truth index times the class count; the first
-    ignored cell for -1), so no index array is made. Chunk t counts into
+    ignored cell for -1), so no index array is made. With 8-bit words, ``word_cells`` holds
+    the cell (times N_SUB) of every pair of truth code and word, at code * 256 + word: one
+    load per pixel for the histogram. Chunk t counts into
     ``flag_parts[t, 0]`` the pixels where a channel's code carries the flag. Compiled on
     first use for each channel count, code type and word type, then cached."""
     n = labels.shape[0]
@@ -341,7 +345,7 @@ def lut_planes_kernel(
                 for j in range(m):
                     w = mask[j]
                     labels_blk[j] = word_labels[w]
-                    hist[(gt_cells[gc[j]] + first[w]) * N_SUB + (j & (N_SUB - 1))] += 1
+                    hist[word_cells[(np.int64(gc[j]) << 8) | np.int64(w)] + (j & (N_SUB - 1))] += 1
                 continue
             flagged += _lut_pred(mask, box_class, first, m, pred, flag_word)
             if by_code:
@@ -386,20 +390,32 @@ def run_lut_planes(
     flag_word = luts.dtype.type(0 if flag_bit is None else 1 << flag_bit)
     if flag_bit is not None:
         luts = _readonly(luts ^ flag_word)
+    word_cells = _readonly_empty(np.int32)
     if luts.dtype == np.uint8:
         first = _first_class(box_class)
         word_labels = _readonly(class_ids[first])
+        if gt_cells.shape[0]:
+            word_cells = _word_cells(gt_cells.tobytes(), first.tobytes())
         first = _readonly(first)
     else:
         first, word_labels = _readonly_empty(np.int32), _readonly_empty(np.uint16)
     flag_parts = np.zeros((n_chunks, 1), np.int64)
     with threads(n_chunks):
         lut_planes_kernel(codes, luts, full, valid, _with_no_box(box_class), first, word_labels, class_ids, gt,
-                          gt_codes, gt_cells, labels, conf_parts, flag_word, flag_parts, n_chunks, score)
+                          gt_codes, gt_cells, word_cells, labels, conf_parts, flag_word, flag_parts, n_chunks, score)
     flagged = None if flag_bit is None else int(flag_parts.sum())
     if not score:
         return labels, None, None, flagged
     return labels, _sum_confusion(conf_parts, n_classes), _ignored(conf_parts, n_classes), flagged
+
+
+@functools.lru_cache(maxsize=64)
+def _word_cells(gt_cells: bytes, first: bytes) -> NDArray[np.int32]:
+    """The histogram cell, times N_SUB, of every (truth code, 8-bit word) pair, at
+    code * 256 + word: the truth code's first cell plus the word's class. Made once per
+    truth table and rule set (it is 65 536 entries), keyed by their bytes."""
+    cells = np.frombuffer(gt_cells, np.int32)[:, None] + np.frombuffer(first, np.int32)[None, :]
+    return _readonly((cells * np.int32(N_SUB)).astype(np.int32).reshape(-1))
 
 
 def _with_no_box(box_class: NDArray[np.int32]) -> NDArray[np.int32]:
