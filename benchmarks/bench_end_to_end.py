@@ -32,7 +32,7 @@ import tempfile
 
 import numpy as np
 import OpenEXR
-from _common import ROOT, median_seconds
+from _common import ROOT, side_by_side_ms
 
 from gbuftools.encode import encode
 from gbuftools.io.exr import _threads_for
@@ -149,17 +149,18 @@ def main() -> int:
         capture = open_capture(folder, profile, channels=[*rules.channels, "stencil", *extra])
         needed = capture.targets
         on_disk = sum(capture.frames[0].files[t].stat().st_size for t in needed) / 1e6
-        bare, ours, with_bf, simple = [], [], [], []
+        per_frame = []
         for frame in capture.frames:
             paths = [str(frame.files[t]) for t in needed]
-            # The same reader with the same thread policy gbuftools applies to each file.
-            bare.append(median_seconds(lambda: [OpenEXR.File(p, separate_channels=True, num_threads=_threads_for(
-                pathlib.Path(p))).parts[0].channels for p in paths], args.reps))
-            ours.append(median_seconds(lambda: read_extra(score_frame(capture, frame, rules, boundary_tolerance=None),
-                                                          extra), args.reps))
-            with_bf.append(median_seconds(lambda: read_extra(score_frame(capture, frame, rules), extra), args.reps))
-            simple.append(median_seconds(lambda: naive(folder, frame.frame_id, rules), args.reps))
-        b, o, f, s = (1000 * statistics.median(v) for v in (bare, ours, with_bf, simple))
+            # The same reader with the same thread policy gbuftools applies to each file; the four
+            # are timed in turns, so that a slow spell of a shared machine falls on all of them.
+            per_frame.append(side_by_side_ms([
+                lambda: [OpenEXR.File(p, separate_channels=True, num_threads=_threads_for(
+                    pathlib.Path(p))).parts[0].channels for p in paths],
+                lambda: read_extra(score_frame(capture, frame, rules, boundary_tolerance=None), extra),
+                lambda: read_extra(score_frame(capture, frame, rules), extra),
+                lambda: naive(folder, frame.frame_id, rules)], args.reps))
+        b, o, f, s = (statistics.median(v) for v in zip(*per_frame, strict=True))
         print(f"{label:>18} {b:>13.1f} {o:>13.1f} {o / b:>7.2f} {f:>13.1f} {f / b:>7.2f} {s:>9.1f} {s / o:>11.2f} "
               f"{on_disk:>11.1f}")
         print(f"{'':>18} targets opened: {', '.join(needed)}")
