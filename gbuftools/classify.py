@@ -71,10 +71,15 @@ class CodedTruth:
     def shape(self) -> tuple[int, ...]:
         return tuple(self.codes.shape)
 
-    def indices(self) -> IndexArray:
+    def indices(self, *, narrow: bool = False) -> IndexArray:
+        """``table[codes]``: int32, or with ``narrow`` int8 when every class index fits (up to 127
+        classes), a quarter of the bytes for a kernel that reads them (boundary counts)."""
         from gbuftools.kernels import gather_int
 
-        return gather_int(self.table, self.codes)
+        table = self.table
+        if narrow and table.size and int(table.min()) >= -128 and int(table.max()) <= 127:
+            table = table.astype(np.int8)
+        return gather_int(table, self.codes)
 
 
 def coded_truth(frame: Frame, rules: RuleSet) -> CodedTruth | None:

@@ -401,7 +401,7 @@ def score_frame(capture: Capture, frame: FrameFiles, rules: RuleSet, *, gt_dir: 
     boundary = None
     if boundary_tolerance is not None:
         boundary = boundary_counts(
-            label_map.labels, truth.indices() if isinstance(truth, CodedTruth) else truth,
+            label_map.labels, truth.indices(narrow=True) if isinstance(truth, CodedTruth) else truth,
             class_ids=(0, *(c.id for c in rules.classes)), names=conf.names, tolerance=boundary_tolerance,
             ignore=tuple(i + 1 for i, c in enumerate(rules.classes) if c.ignore_in_eval))
     timing["score"] = time.perf_counter() - t1

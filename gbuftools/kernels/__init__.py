@@ -475,14 +475,14 @@ def and_keep(valid: NDArray[np.bool_], codes: NDArray[Any], keep: NDArray[np.boo
 
 
 def gather_int(table: NDArray[np.int32], codes: NDArray[Any], *, n_threads: int | None = None) -> NDArray[np.int32]:
-    """``table[codes]`` for an int32 table with an entry for every code."""
+    """``table[codes]`` for an int32 or int8 table with an entry for every code, in the table's type."""
     from gbuftools.kernels._gather import gather_int as kernel
 
     codes = _codes_arg(codes)
-    if table.dtype != np.int32 or table.ndim != 1 or table.shape[0] < np.iinfo(codes.dtype).max + 1:
-        raise TypeError(f"table: expected int32 with an entry per {codes.dtype} code, found {table.dtype} "
+    if table.dtype not in (np.int32, np.int8) or table.ndim != 1 or table.shape[0] < np.iinfo(codes.dtype).max + 1:
+        raise TypeError(f"table: expected int32 or int8 with an entry per {codes.dtype} code, found {table.dtype} "
                         f"{table.shape}")
-    out = np.empty(codes.size, np.int32)
+    out = np.empty(codes.size, table.dtype)
     with _threads_ctx(_thread_count(n_threads)) as n:
         kernel(np.ascontiguousarray(table), codes.reshape(-1), out, n)
     return out.reshape(codes.shape)
@@ -860,8 +860,9 @@ def boundary_counts(pred: NDArray[np.uint16], class_ids: NDArray[np.uint16], tru
         Predicted label ids (a label map), each one of ``class_ids``.
     class_ids : ndarray of uint16, shape (K,)
         Label id of each class index, distinct, ``class_ids[0] == 0``.
-    truth : ndarray of int32, shape (H, W), C-contiguous
-        Truth class indices 0..K-1, -1 = ignored.
+    truth : ndarray of int32 or int8, shape (H, W), C-contiguous
+        Truth class indices 0..K-1, -1 = ignored. int8 is a quarter of the bytes to read, for
+        up to 127 classes; the counts are the same.
     tolerance : int
         Matching distance in pixels, >= 0 (0: the same pixel).
     ignore : tuple of int
@@ -877,7 +878,8 @@ def boundary_counts(pred: NDArray[np.uint16], class_ids: NDArray[np.uint16], tru
     from gbuftools.kernels._boundary import boundary_flags, boundary_match
 
     pred = _check_array("pred", pred, np.uint16, 2, "(H, W)")
-    truth = _check_array("truth", truth, np.int32, 2, "(H, W)")
+    truth = _check_array("truth", truth, np.int8 if getattr(truth, "dtype", None) == np.int8 else np.int32, 2,
+                         "(H, W)")
     _check_shape("truth", truth, pred.shape, "(H, W) of pred")
     n_classes = _check_classes(class_ids, np.zeros(0, np.int32))
     if np.unique(class_ids).shape[0] != n_classes:
@@ -892,7 +894,7 @@ def boundary_counts(pred: NDArray[np.uint16], class_ids: NDArray[np.uint16], tru
     known = (id_index >= 0).astype(np.uint8)
     if ignore:
         # A copy only for rules with ignore_in_eval classes; the kernel then sees one ignored value.
-        truth = np.where(np.isin(truth, ignore), np.int32(-1), truth)
+        truth = np.where(np.isin(truth, ignore), truth.dtype.type(-1), truth)
     dy, dx = boundary_offsets(int(tolerance))
     # Padded to whole 8-byte words, which the match pass skips when all zero.
     flags = np.empty(-(-pred.size // 8) * 8, np.uint8)

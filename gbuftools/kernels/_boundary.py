@@ -2,8 +2,9 @@
 
 Inputs arrive already validated by :func:`gbuftools.kernels.boundary_counts`; no checks here.
 Two passes, each a parallel loop over chunks of rows: (1) boundary flags, one byte per pixel,
-from the label ids and truth indices as they are (no class map is made); (2) for each boundary
-pixel, a search of the tolerance disk in the other map's flags.
+from the label ids and truth indices (int32, or int8 for a quarter of the reads) as they are (no
+class map is made); (2) for each boundary pixel, a search of the tolerance disk in the other
+map's flags.
 """
 
 from __future__ import annotations
@@ -69,8 +70,8 @@ def _rows_flags(pred: NDArray[np.uint16], truth: NDArray[np.int32], known: NDArr
     part[top + 1, 1] = n_bad_truth
 
 
-@njit(types.void(_ro(types.uint16, 2), _ro(types.int32, 2), _ro(types.uint8, 1), _rw(types.uint8, 1),
-                 _rw(types.int64, 3)), **PARALLEL_NJIT)
+@njit([types.void(_ro(types.uint16, 2), _ro(t, 2), _ro(types.uint8, 1), _rw(types.uint8, 1), _rw(types.int64, 3))
+       for t in (types.int32, types.int8)], **PARALLEL_NJIT)
 def boundary_flags(pred: NDArray[np.uint16], truth: NDArray[np.int32], known: NDArray[np.uint8],
                    flags: NDArray[np.uint8], parts: NDArray[np.int64]) -> None:
     """``flags[y * W + x]``: PRED_BIT for a boundary pixel of the prediction, TRUE_BIT of the truth.
@@ -131,9 +132,9 @@ def _rows_counts(pred: NDArray[np.uint16], truth: NDArray[np.int32], flags: NDAr
         i += 1
 
 
-@njit(types.void(_ro(types.uint16, 2), _ro(types.int32, 2), _ro(types.uint8, 1), _ro(types.uint16, 1),
-                 _ro(types.int32, 1), _ro(types.int32, 1), _ro(types.int32, 1), _rw(types.int64, 3)),
-      **PARALLEL_NJIT)
+@njit([types.void(_ro(types.uint16, 2), _ro(t, 2), _ro(types.uint8, 1), _ro(types.uint16, 1),
+                  _ro(types.int32, 1), _ro(types.int32, 1), _ro(types.int32, 1), _rw(types.int64, 3))
+       for t in (types.int32, types.int8)], **PARALLEL_NJIT)
 def boundary_match(pred: NDArray[np.uint16], truth: NDArray[np.int32], flags: NDArray[np.uint8],
                    class_ids: NDArray[np.uint16], id_index: NDArray[np.int32], dy: NDArray[np.int32],
                    dx: NDArray[np.int32], parts: NDArray[np.int64]) -> None:

@@ -128,10 +128,10 @@ def and_keep(valid: NDArray[np.bool_], codes: NDArray[np.uint16], table: NDArray
         marked[t] = count
 
 
-@njit([types.void(_ro(types.int32), _ro(c), _rw(types.int32), types.int64) for c in (types.uint16, types.uint8)],
-      **PARALLEL_NJIT)
+@njit([types.void(_ro(i), _ro(c), _rw(i), types.int64) for i in (types.int32, types.int8)
+       for c in (types.uint16, types.uint8)], **PARALLEL_NJIT)
 def gather_int(table: NDArray[np.int32], codes: NDArray[np.uint16], out: NDArray[np.int32], n_chunks: int) -> None:
-    """out = table[codes] for an int32 table (class indices of every code)."""
+    """out = table[codes] for an int32 or int8 table (class indices of every code)."""
     n = codes.shape[0]
     for t in prange(n_chunks):
         start, stop = span(t, n, n_chunks)

@@ -36,11 +36,13 @@ def label_maps(draw: st.DrawFn) -> tuple[np.ndarray, np.ndarray, np.ndarray, tup
 
 
 @settings(max_examples=200, deadline=None)
-@given(case=label_maps(), tolerance=st.integers(0, 3), threads=st.integers(1, 3))
+@given(case=label_maps(), tolerance=st.integers(0, 3), threads=st.integers(1, 3), narrow=st.booleans())
 def test_boundary_counts_match_the_oracle(case: tuple[np.ndarray, np.ndarray, np.ndarray, tuple[int, ...]],
-                                          tolerance: int, threads: int) -> None:
+                                          tolerance: int, threads: int, narrow: bool) -> None:
     pred, class_ids, truth, ignore = case
-    got = kernels.boundary_counts(pred, class_ids, truth, tolerance, ignore=ignore, n_threads=threads)
+    # int8 truth, which a coded truth gives the boundary counts, must count the same.
+    given_truth = truth.astype(np.int8) if narrow else truth
+    got = kernels.boundary_counts(pred, class_ids, given_truth, tolerance, ignore=ignore, n_threads=threads)
     want = boundary_counts_reference(pred, class_ids, truth, tolerance, ignore)
     assert got.dtype == np.int64 and got.shape == (class_ids.shape[0], 4)
     assert np.array_equal(got, want), (got.tolist(), want.tolist())
@@ -80,6 +82,7 @@ def test_ignored_truth_cuts_pixels_out_of_both_maps() -> None:
     (dict(ignore=(0,)), "ignore"),
     (dict(pred=np.array([[0, 9]], np.uint16)), "label id"),
     (dict(truth=np.array([[0, 2]], np.int32)), "truth"),
+    (dict(truth=np.array([[0, -2]], np.int8)), "truth"),
     (dict(truth=np.array([[0, 1]], np.int64)), "dtype int32"),
     (dict(truth=np.zeros((2, 2), np.int32)), "shape"),
     (dict(class_ids=np.array([0, 7, 7], np.uint16)), "distinct"),

@@ -142,6 +142,8 @@ def test_flag_counts_and_keep_and_gather_int_match_numpy(dtype: type, threads: i
         kernels.and_keep(out, codes, packed=packed[:-1].copy())
     table = rng.integers(-1, 7, n_codes).astype(np.int32)
     assert np.array_equal(kernels.gather_int(table, codes, n_threads=threads), table[codes])
+    narrow = kernels.gather_int(table.astype(np.int8), codes, n_threads=threads)
+    assert narrow.dtype == np.int8 and np.array_equal(narrow, table[codes])
 
 
 @settings(max_examples=60, deadline=None)

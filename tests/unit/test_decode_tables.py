@@ -124,10 +124,24 @@ def test_classifying_from_codes_equals_classifying_decoded_floats(dump: str) -> 
         as_array = truth_from_channel(frame, rules)
         if by_codes is not None:
             assert np.array_equal(by_codes.indices(), as_array)
+            narrow = by_codes.indices(narrow=True)
+            assert narrow.dtype == np.int8 and np.array_equal(narrow, as_array)
             c_labels, c_conf = classify(frame, rules, truth=by_codes)
             d_labels, d_conf = classify(floats, rules, truth=as_array)
             assert np.array_equal(c_labels.labels, d_labels.labels)
             assert np.array_equal(c_conf.counts, d_conf.counts) and c_conf.ignored == d_conf.ignored
+
+
+def test_narrow_truth_indices_keep_int32_when_a_class_index_does_not_fit_int8() -> None:
+    from gbuftools.classify import CodedTruth
+
+    codes = np.array([[0, 1], [2, 3]], np.uint8)
+    table = np.full(256, -1, np.int32)
+    table[1:3] = (5, 127)
+    assert CodedTruth(codes, table).indices(narrow=True).dtype == np.int8
+    table[3] = 128
+    wide = CodedTruth(codes, table).indices(narrow=True)
+    assert wide.dtype == np.int32 and wide.tolist() == [[-1, 5], [127, 128]]
 
 
 def test_an_overshooting_code_on_a_kept_channel_is_an_error(tmp_path: Path) -> None:
