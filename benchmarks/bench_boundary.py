@@ -4,7 +4,9 @@ Run as ``python benchmarks/bench_boundary.py [--reps N] [--threads T]``. It rend
 frame of the synthetic sample scene, classifies it with ``examples/rules/sample_scene.toml``
 through the fused classify + confusion kernel (truth from the scene's stencil), then times, side
 by side in one run, that kernel and ``kernels.boundary_counts`` on its label map at tolerances
-0, 2 and 5, and the scipy Euclidean-distance-transform version of the same counts for scale.
+0, 2 and 5, with int32 truth indices and with int8 ones (what evaluate passes when the truth
+comes from a stencil's codes), and the scipy Euclidean-distance-transform version of the same
+counts for scale.
 Only the ratios are meaningful on a shared machine; absolute times vary from run to run.
 """
 
@@ -16,7 +18,7 @@ import argparse
 
 import numba
 import numpy as np
-from _common import ROOT, median_ms
+from _common import ROOT, median_ms, side_by_side_ms
 
 from gbuftools.kernels import boundary_counts, classify_confusion
 from gbuftools.rules import load_rules
@@ -86,17 +88,21 @@ def main() -> int:
     print(f"boundary counts at {WIDTH}x{HEIGHT}, {len(rules.classes)} classes, threads={args.threads}, "
           f"median of {args.reps}")
     print(f"classify + confusion kernel: {t_classify:.2f} ms")
-    print(f"{'tolerance':>9} {'boundary ms':>12} {'/classify':>10} {'scipy edt ms':>13} {'kernel/scipy':>13} "
-          f"{'predicted boundary px':>22}")
+    print(f"{'tolerance':>9} {'boundary ms':>12} {'/classify':>10} {'int8 truth ms':>14} {'/int32':>7} "
+          f"{'scipy edt ms':>13} {'kernel/scipy':>13} {'predicted boundary px':>22}")
+    narrow = truth.astype(np.int8)
     for tolerance in (0, 2, 5):
         counts = boundary_counts(labels, class_ids, truth, tolerance, n_threads=args.threads)
         assert np.array_equal(counts, scipy_counts(pred_index, truth, len(class_ids), tolerance))
-        t = median_ms(lambda tol=tolerance: boundary_counts(labels, class_ids, truth, tol, n_threads=args.threads),
-                      args.reps)
+        assert np.array_equal(counts, boundary_counts(labels, class_ids, narrow, tolerance, n_threads=args.threads))
+        t, t8 = side_by_side_ms([
+            lambda tol=tolerance: boundary_counts(labels, class_ids, truth, tol, n_threads=args.threads),
+            lambda tol=tolerance: boundary_counts(labels, class_ids, narrow, tol, n_threads=args.threads)],
+            args.reps)
         t_scipy = median_ms(lambda tol=tolerance: scipy_counts(pred_index, truth, len(class_ids), tol),
                             max(2, args.reps // 5))
-        print(f"{tolerance:>9} {t:>12.2f} {t / t_classify:>10.2f} {t_scipy:>13.1f} {t / t_scipy:>13.3f} "
-              f"{int(counts[1:, 1].sum()):>22}")
+        print(f"{tolerance:>9} {t:>12.2f} {t / t_classify:>10.2f} {t8:>14.2f} {t8 / t:>7.2f} {t_scipy:>13.1f} "
+              f"{t / t_scipy:>13.3f} {int(counts[1:, 1].sum()):>22}")
     return 0
 
 
