@@ -312,16 +312,18 @@ def _materialise(spec: ChannelSpec, raw: RawTarget, camera: Mapping[str, float],
 
 
 def _by_component_tables(spec: ChannelSpec, raw: RawTarget, camera: Mapping[str, float],
-                         where: str = "") -> tuple[AnyArray | None, int]:
+                         where: str = "") -> tuple[AnyArray | None, int, bool]:
     """A vector channel's leading element-wise float ops (quantize, unorm_to_snorm,
     srgb_to_linear...) applied through one code table per component, and how many ops that
     covers; (None, 0) when they cannot be. Element-wise ops decode each element as they would
     alone (tests/fuzz holds them to it), so the values are the array path's, about 50x
     sooner for base colour's sRGB EOTF (bench_decode.py). An op right after them that offers
     ``from_tables`` (normalize) runs in the same pass as the gather and is covered too. A code
-    the chain refuses sends the channel down the array path, which names it."""
+    the chain refuses sends the channel down the array path, which names it. The flag is True
+    when the value is gathered and every number in the tables lies in the channel's range, so
+    no pixel can break it."""
     if len(spec.components) < 2:
-        return None, 0
+        return None, 0, False
     n = 0
     for call in spec.ops:
         op = OPS[call.op]
@@ -329,7 +331,7 @@ def _by_component_tables(spec: ChannelSpec, raw: RawTarget, camera: Mapping[str,
             break
         n += 1
     if n == 0:
-        return None, 0
+        return None, 0, False
     params = tuple((c.op, tuple(sorted(c.resolve(dict(camera)).items()))) for c in spec.ops[:n])
     from gbuftools.kernels import gather_components, unorm_codes
 
@@ -337,7 +339,7 @@ def _by_component_tables(spec: ChannelSpec, raw: RawTarget, camera: Mapping[str,
     for comp in spec.components:
         stored = raw.stored.get(comp)
         if stored is None:
-            return None, 0
+            return None, 0, False
         if stored.dtype in _TABLE_TYPES:
             key = (stored.dtype.str, params, "<f4")
             codes = stored.view(np.uint16) if stored.dtype == np.float16 else stored
@@ -345,16 +347,16 @@ def _by_component_tables(spec: ChannelSpec, raw: RawTarget, camera: Mapping[str,
             key = (f"unorm{bits}", params, "<f4")
             codes, outside = unorm_codes(stored, bits, dtype=np.uint8 if bits <= 8 else np.uint16)
             if outside:
-                return None, 0
+                return None, 0, False
         else:
-            return None, 0
+            return None, 0, False
         try:
             tables.append(_code_table(key))
         except OpInputError:
-            return None, 0
+            return None, 0, False
         planes.append(codes)
     if len({(c.dtype, c.shape) for c in planes}) != 1:
-        return None, 0
+        return None, 0, False
     if n < len(spec.ops):
         call = spec.ops[n]
         op = OPS[call.op]
@@ -363,9 +365,33 @@ def _by_component_tables(spec: ChannelSpec, raw: RawTarget, camera: Mapping[str,
                 value = op.from_tables(tables, planes, call.resolve(dict(camera)))
             except OpInputError as err:
                 raise _op_failed(where, n, call.op, raw, err) from err
-            return (None, 0) if value is None else (value, n + 1)
+            return (None, 0, False) if value is None else (value, n + 1, False)
     value, refused = gather_components(tables, planes)
-    return (None, 0) if refused else (value, n)
+    if refused:
+        return None, 0, False
+    return value, n, all(_within_range(t, spec.name) for t in tables)
+
+
+def _within_range(table: AnyArray, name: str) -> bool:
+    """Whether every number in a float code table lies in the channel's canonical range
+    (with the range check's tolerance), found once per table."""
+    key = (id(table), name)
+    hit = _IN_RANGE.get(key)
+    if hit is not None and hit[0] is table:
+        return hit[1]
+    canon = CHANNELS[name]
+    finite = table[np.isfinite(table)]
+    inside = bool(finite.size == 0 or (float(finite.min()) >= canon.lo - RANGE_TOLERANCE
+                                       and float(finite.max()) <= canon.hi + RANGE_TOLERANCE))
+    if not table.flags.writeable:
+        if len(_IN_RANGE) >= 512:
+            _IN_RANGE.clear()
+        _IN_RANGE[key] = (table, inside)
+    return inside
+
+
+# Code tables (cached, read-only) by identity; entries hold them, so an id is not reused.
+_IN_RANGE: dict[tuple[int, str], tuple[AnyArray, bool]] = {}
 
 
 def _op_failed(where: str, i: int, op: str, raw: RawTarget, err: OpInputError) -> InvalidPixelsError:
@@ -373,7 +399,14 @@ def _op_failed(where: str, i: int, op: str, raw: RawTarget, err: OpInputError) -
 
 
 def _run_chain(spec: ChannelSpec, raw: RawTarget, camera: Mapping[str, float], where: str) -> AnyArray:
-    value, done = _by_component_tables(spec, raw, camera, where)
+    return _chain(spec, raw, camera, where)[0]
+
+
+def _chain(spec: ChannelSpec, raw: RawTarget, camera: Mapping[str, float], where: str) -> tuple[AnyArray, bool]:
+    """The channel decoded by its op chain, and whether its values were all read off code
+    tables whose every number is in the channel's range (no range check can fail)."""
+    value, done, bounded = _by_component_tables(spec, raw, camera, where)
+    bounded = bounded and done == len(spec.ops)
     if value is None:
         value = _source(spec, raw)
     for i, call in enumerate(spec.ops[done:], start=done):
@@ -392,7 +425,7 @@ def _run_chain(spec: ChannelSpec, raw: RawTarget, camera: Mapping[str, float], w
         top = int(value.max(initial=0))
         if top > np.iinfo(canon.dtype).max:
             raise InvalidPixelsError(f"{where}: value {top} does not fit {canon.dtype}")
-    return np.ascontiguousarray(value.astype(canon.dtype, copy=False))
+    return np.ascontiguousarray(value.astype(canon.dtype, copy=False)), bounded
 
 
 def _absence(spec: ChannelSpec, raw: RawTarget, profile: Profile) -> str | None:
@@ -628,6 +661,8 @@ def decode(profile: Profile, targets: Mapping[str, RawTarget], *, camera: Mappin
     # from its input, is not decoded unless read (depth, in most profiles).
     keeps: dict[str, Callable[[BoolArray], tuple[float, float]]] = {}
     deferred: dict[str, Callable[[], AnyArray]] = {}
+    # Channels whose values all came from code tables inside their range: nothing to check.
+    in_range: set[str] = set()
     side_files: list[str] = []
     for name in profile.stored_inputs(names):
         spec = profile.channels[name]
@@ -651,7 +686,10 @@ def decode(profile: Profile, targets: Mapping[str, RawTarget], *, camera: Mappin
             keeps[name] = keep
             deferred[name] = functools.partial(_run_chain, spec, raw, camera, where)
         else:
-            out[name] = _run_chain(spec, raw, camera, where)
+            out[name], tabled = _chain(spec, raw, camera, where)
+            # A normal's length check needs its vectors whatever their range.
+            if tabled and name != "normal":
+                in_range.add(name)
         if spec.names == "cryptomatte":
             found, reason = _names(spec, raw, side_files)
             if found is None:
@@ -676,6 +714,8 @@ def decode(profile: Profile, targets: Mapping[str, RawTarget], *, camera: Mappin
     for name in [*out, *deferred]:
         spec = profile.channels[name]
         where, source = f"frame {frame_id}: channel {name}", f"{targets[spec.target].path} {spec.source}"
+        if name in in_range:
+            continue
         if name not in ranges:
             _check_range(name, out[name], valid, where, source)
         elif not CHANNELS[name].is_integer and ranges[name][0] <= ranges[name][1]:

@@ -63,7 +63,7 @@ def test_vector_channels_through_per_component_tables_equal_the_array_path(dump:
 
     monkeypatch.setattr(decode_module, "_by_component_tables", spy)
     capture.read(capture.frames[1])
-    monkeypatch.setattr(decode_module, "_by_component_tables", lambda *_: (None, 0))
+    monkeypatch.setattr(decode_module, "_by_component_tables", lambda *_: (None, 0, False))
     slow = capture.read(capture.frames[1])
     for name in vectors:
         if name in fast.channels:
@@ -266,10 +266,42 @@ def test_normalize_fused_with_the_gather_decodes_and_refuses_as_the_array_path(
     if data in ("octahedral", "xy_cleared"):
         with pytest.raises(InvalidPixelsError, match="not unit length"):  # refused in the fused pass
             decode_module._by_component_tables(spec, raw, {}, "frame f: channel normal")
-    monkeypatch.setattr(decode_module, "_by_component_tables", lambda *_: (None, 0))
+    monkeypatch.setattr(decode_module, "_by_component_tables", lambda *_: (None, 0, False))
     slow = chain()
     if data in ("unit", "sky"):
         assert isinstance(fast, np.ndarray) and fast.dtype == slow.dtype and np.array_equal(fast, slow)
     else:
         assert fast == slow
         assert ("decode[0] (quantize)" if data == "nan" else "decode[2] (normalize)") in fast
+
+
+@pytest.mark.parametrize(("ops", "bounded"), [
+    ((("quantize", (("bits", 8),)), ("srgb_to_linear", ())), True),
+    # Half codes of 2.0 and beyond decode to themselves: the tables prove nothing.
+    ((("srgb_to_linear", ()),), False),
+])
+def test_a_vector_channel_is_range_checked_unless_its_tables_prove_the_range(
+        ops: tuple, bounded: bool, tmp_path: Path) -> None:
+    """Base colour gathered from tables whose every number is in [0, 1] needs no range pass; from
+    tables that hold larger numbers it is checked, and an overshooting texel is refused."""
+    from gbuftools.errors import InvalidPixelsError
+    from gbuftools.io import pick_target, read_image_file, write_exr
+    from gbuftools.profiles.schema import ChannelSpec, OpCall
+
+    colour = np.random.default_rng(4).random((9, 11, 3)).astype(np.float16)
+    spec = ChannelSpec(name="base_color", target="T", components=("R", "G", "B"),
+                       ops=tuple(OpCall(op, params) for op, params in ops), when=(), note="")
+    write_exr(tmp_path / "t.exr", {c: colour[..., i] for i, c in enumerate("RGB")})
+    raw = pick_target(read_image_file(tmp_path / "t.exr"), ("R", "G", "B"), name="T")
+    value, proven = decode_module._chain(spec, raw, {}, "frame f: channel base_color")
+    assert proven is bounded
+    assert np.array_equal(value, decode_module._run_chain(spec, raw, {}, "frame f: channel base_color"))
+    colour[2, 3, 1] = 1.5
+    write_exr(tmp_path / "t.exr", {c: colour[..., i] for i, c in enumerate("RGB")})
+    raw = pick_target(read_image_file(tmp_path / "t.exr"), ("R", "G", "B"), name="T")
+    if bounded:
+        return  # quantize refuses 1.5 itself: the array path names it (tested above)
+    value, proven = decode_module._chain(spec, raw, {}, "frame f: channel base_color")
+    assert not proven
+    with pytest.raises(InvalidPixelsError, match=r"values must lie in \[0.0, 1.0\]"):
+        decode_module._check_range("base_color", value, np.ones((9, 11), bool), "frame f", "t.exr")
