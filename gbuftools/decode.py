@@ -373,16 +373,17 @@ def _by_component_tables(spec: ChannelSpec, raw: RawTarget, camera: Mapping[str,
 
 
 def _within_range(table: AnyArray, name: str) -> bool:
-    """Whether every number in a float code table lies in the channel's canonical range
+    """Whether every value in a float code table lies in the channel's canonical range
     (with the range check's tolerance), found once per table."""
     key = (id(table), name)
     hit = _IN_RANGE.get(key)
     if hit is not None and hit[0] is table:
         return hit[1]
     canon = CHANNELS[name]
-    finite = table[np.isfinite(table)]
-    inside = bool(finite.size == 0 or (float(finite.min()) >= canon.lo - RANGE_TOLERANCE
-                                       and float(finite.max()) <= canon.hi + RANGE_TOLERANCE))
+    # NaN marks a refused code, which the gather reports; an infinity is a value like any other.
+    values = table[~np.isnan(table)]
+    inside = bool(values.size == 0 or (float(values.min()) >= canon.lo - RANGE_TOLERANCE
+                                       and float(values.max()) <= canon.hi + RANGE_TOLERANCE))
     if not table.flags.writeable:
         if len(_IN_RANGE) >= 512:
             _IN_RANGE.clear()

@@ -31,7 +31,6 @@ def display_bytes(linear: AnyArray, keep: AnyArray, mix: AnyArray) -> AnyArray:
     return np.floor(np.clip(keep * shown + mix, 0, 1) * np.float32(255) + np.float32(0.5))
 
 
-@functools.lru_cache(maxsize=16)
 def _steps(colors: tuple[tuple[int, int, int], ...], alpha: float) -> np.ndarray:
     """Step tables (1 + classes, 3, 2, 255) of :func:`display_bytes` for the kernel: row 0 is the
     base colour alone, row k its blend with class k - 1's colour; piece 0 covers [0, knee] and
@@ -71,11 +70,27 @@ def blend(base: AnyArray | None, labels: AnyArray, classes: Sequence[tuple[int, 
     off step tables, as a power function per pixel costs several times the PNG write."""
     from gbuftools.kernels import step_bytes
 
+    if not 0 <= alpha <= 1:
+        # Outside [0, 1] the blend falls as the base rises, and a step table needs it to rise.
+        raise ValueError(f"alpha: expected a weight in [0, 1], found {alpha!r}")
     row_of = np.zeros(65536, np.int32)
     for row, (class_id, _) in enumerate(classes, 1):
         row_of[class_id] = row
-    steps = _steps(tuple(tuple(color) for _, color in classes), float(alpha))
-    return step_bytes(_GREY if base is None else np.ascontiguousarray(base), labels, row_of, steps, _KNEE_F32)
+    steps, starts = _tables(tuple(tuple(color) for _, color in classes), float(alpha))
+    return step_bytes(_GREY if base is None else np.ascontiguousarray(base), labels, row_of, steps, _KNEE_F32,
+                      starts=starts)
+
+
+@functools.lru_cache(maxsize=16)
+def _tables(colors: tuple[tuple[int, int, int], ...], alpha: float) -> tuple[np.ndarray, np.ndarray]:
+    """The step tables and where the kernel starts counting in each, made once per rule set."""
+    from gbuftools.kernels import step_starts
+
+    steps = _steps(colors, alpha)
+    starts = step_starts(steps)
+    steps.flags.writeable = False
+    starts.flags.writeable = False
+    return steps, starts
 
 
 def preview(frame: Frame, label_map: LabelMap, rules: RuleSet, *, alpha: float = 0.55) -> AnyArray:

@@ -93,17 +93,19 @@ def read_image_file(path: Path) -> ImageFile:
             plain = stat.S_ISREG(path.stat().st_mode)
         except OSError:
             plain = False
-        if not plain:
-            _refuse_unreadable(path)
+        if not plain and (problem := _unreadable(path)):
+            raise CaptureError(problem)
         try:
             channels, facts, attributes = read_exr(path)
         except CaptureError:
             # Why OpenEXR could not read it, when the reason is the file itself; asked only
             # then, since an open to test permissions costs every good file of every frame.
-            _refuse_unreadable(path)
+            if problem := _unreadable(path):
+                raise CaptureError(problem) from None
             raise
         return ImageFile(path, channels, facts, attributes)
-    _refuse_unreadable(path)
+    if problem := _unreadable(path):
+        raise CaptureError(problem)
     if suffix in OIIO_EXTENSIONS:
         _check_magic(path, suffix)
         from gbuftools.io.oiio import read_image
@@ -113,18 +115,19 @@ def read_image_file(path: Path) -> ImageFile:
                        f"{', '.join(EXR_EXTENSIONS + OIIO_EXTENSIONS)}")
 
 
-def _refuse_unreadable(path: Path) -> None:
-    """Raise naming a path that is no file, an empty file or one this process may not read."""
+def _unreadable(path: Path) -> str | None:
+    """Why a path cannot be read as an image file (no file, empty, not readable), or None."""
     if not path.is_file():
-        raise CaptureError(_not_a_file(path))
+        return _not_a_file(path)
     try:
         size = path.stat().st_size
     except OSError as err:
-        raise CaptureError(f"{path}: cannot read: {err.strerror or err}") from err
+        return f"{path}: cannot read: {err.strerror or err}"
     if size == 0:
-        raise CaptureError(f"{path}: file is empty (0 bytes)")
+        return f"{path}: file is empty (0 bytes)"
     if not _readable(path):
-        raise CaptureError(f"{path}: permission denied")
+        return f"{path}: permission denied"
+    return None
 
 
 def _not_a_file(path: Path) -> str:

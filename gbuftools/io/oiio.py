@@ -13,9 +13,9 @@ from gbuftools.errors import CaptureError, OutputError
 from gbuftools.io._atomic import atomic_path
 
 # zlib's default level with adaptive filtering made writing a frame's labels and preview cost
-# many times the frame's reading and processing, for files a little smaller
-# (benchmarks/bench_write.py prints both). Level 1 with libpng's Sub filter (PNG_FILTER_SUB)
-# is a speed setting, as OpenCV's default PNG level 1 is; other formats ignore these keys.
+# many times the frame's bare read, for files a little smaller (benchmarks/bench_write.py prints
+# both). Level 1 with libpng's Sub filter (PNG_FILTER_SUB) is a speed setting, as OpenCV's
+# default PNG level 1 is; other formats ignore these keys.
 PNG_SETTINGS = {"png:compressionLevel": 1, "png:filter": 16}
 
 

@@ -39,6 +39,7 @@ __all__ = [
     "pack_keep",
     "reversed_z_depth",
     "step_bytes",
+    "step_starts",
     "unorm_codes",
     "vector_stats",
 ]
@@ -722,15 +723,29 @@ def unorm_codes(x: NDArray[np.float32], bits: int, *, dtype: type = np.uint32,
     return out.reshape(x.shape), int(bad.sum())
 
 
+def step_starts(steps: NDArray[np.float32]) -> NDArray[np.uint8]:
+    """For :func:`step_bytes`: per table of ``steps`` (rows, C, 2, 255), how many of its entries
+    are <= the lowest value of each float32 bucket in [0, 1] (bit patterns that agree above bit 16)."""
+    from gbuftools.kernels._overlay import BUCKET_SHIFT, ONE_BITS
+
+    _check_array("steps", steps, np.float32, 4, "(rows, C, 2, 255)")
+    lowest = (np.arange((ONE_BITS >> BUCKET_SHIFT) + 1, dtype=np.uint32) << BUCKET_SHIFT)
+    tables = steps.view(np.uint32).reshape(-1, steps.shape[-1])
+    counts = np.stack([np.searchsorted(t, lowest, side="right") for t in tables])
+    return counts.astype(np.uint8).reshape((*steps.shape[:3], lowest.size))
+
+
 def step_bytes(x: NDArray[np.float32], labels: NDArray[np.uint16], row_of: NDArray[np.int32],
-               steps: NDArray[np.float32], knee: float, *, n_threads: int | None = None) -> NDArray[np.uint8]:
+               steps: NDArray[np.float32], knee: float, *, starts: NDArray[np.uint8] | None = None,
+               n_threads: int | None = None) -> NDArray[np.uint8]:
     """Display bytes (..., C) of float components ``x`` (labels.shape + (C,), or (C,) for one
     colour under every pixel): each component v, clipped to [0, 1] with NaN as 0, becomes the
     count of entries <= v in ``steps[row_of[label], c, 0 if v <= knee else 1]``.
 
-    ``steps`` (rows, C, 2, 255) holds sorted thresholds: for a function that is non-decreasing
-    on [0, knee] and on (knee, 1], entry m - 1 is the smallest v of its piece mapped to m or
-    more (+inf when none is), and the count is then the function's byte, exactly."""
+    ``steps`` (rows, C, 2, 255) holds sorted non-negative thresholds (or +inf): for a function
+    that is non-decreasing on [0, knee] and on (knee, 1], entry m - 1 is the smallest v of its
+    piece mapped to m or more (+inf when none is), and the count is then the function's byte,
+    exactly. ``starts`` is :func:`step_starts` of ``steps``, which a caller keeps with them."""
     from gbuftools.kernels._overlay import step_bytes as kernel
 
     labels = _check_array("labels", labels, np.uint16, labels.ndim if isinstance(labels, np.ndarray) else 2,
@@ -740,6 +755,12 @@ def step_bytes(x: NDArray[np.float32], labels: NDArray[np.uint16], row_of: NDArr
     _check_array("steps", steps, np.float32, 4, "(rows, C, 2, 255)")
     if steps.shape[2:] != (2, 255):
         raise ValueError(f"steps: expected shape (rows, C, 2, 255), found {steps.shape}")
+    if np.any(np.signbit(steps)) or np.any(np.isnan(steps)) or np.any(steps[..., 1:] < steps[..., :-1]):
+        raise ValueError("steps: expected sorted thresholds >= 0 (+inf allowed) in every table")
+    if starts is None:
+        starts = step_starts(steps)
+    elif starts.dtype != np.uint8 or starts.shape[:3] != steps.shape[:3]:
+        raise ValueError(f"starts: expected step_starts(steps), found {starts.dtype} {starts.shape}")
     components = steps.shape[1]
     if int(row_of.min()) < 0 or int(row_of.max()) >= steps.shape[0]:
         raise ValueError(f"row_of: expected rows in [0, {steps.shape[0] - 1}], found "
@@ -754,7 +775,8 @@ def step_bytes(x: NDArray[np.float32], labels: NDArray[np.uint16], row_of: NDArr
     out = np.empty((labels.size, components), np.uint8)
     n_chunks = _thread_count(n_threads)
     with _threads_ctx(n_chunks):
-        kernel(flat, step, labels.reshape(-1), row_of, steps, np.float32(knee), out, n_chunks)
+        kernel(flat.view(np.uint32), step, labels.reshape(-1), row_of, steps.view(np.uint32), starts,
+               np.float32(knee).view(np.uint32), out, n_chunks)
     return out.reshape((*labels.shape, components))
 
 
@@ -878,6 +900,9 @@ def boundary_counts(pred: NDArray[np.uint16], class_ids: NDArray[np.uint16], tru
     from gbuftools.kernels._boundary import boundary_flags, boundary_match
 
     pred = _check_array("pred", pred, np.uint16, 2, "(H, W)")
+    if isinstance(truth, np.ndarray) and truth.dtype not in (np.int32, np.int8):
+        raise TypeError(f"truth: expected dtype int32 or int8 class indices, found {truth.dtype.name}; "
+                        "inputs are never cast silently")
     truth = _check_array("truth", truth, np.int8 if getattr(truth, "dtype", None) == np.int8 else np.int32, 2,
                          "(H, W)")
     _check_shape("truth", truth, pred.shape, "(H, W) of pred")

@@ -310,9 +310,9 @@ def lut_planes_kernel(
     for wider words). Truth is ``gt`` (class indices) or, when ``gt`` is empty and
     ``gt_codes`` is not, the stored codes of an id channel with ``gt_cells``, the first
     histogram cell of every code's class (truth index times the class count; the first
-    ignored cell for -1), so no index array is made. With 8-bit words, ``word_cells`` holds
-    the cell (times N_SUB) of every pair of truth code and word, at code * 256 + word: one
-    load per pixel for the histogram. Chunk t counts into
+    ignored cell for -1), so no index array is made. With 8-bit words and 8-bit truth codes,
+    ``word_cells`` (else empty) holds the cell (times N_SUB) of every pair of truth code and
+    word, at code * 256 + word: one load per pixel for the histogram. Chunk t counts into
     ``flag_parts[t, 0]`` the pixels where a channel's code carries the flag. Compiled on
     first use for each channel count, code type and word type, then cached."""
     n = labels.shape[0]
@@ -342,10 +342,16 @@ def lut_planes_kernel(
                         flagged += (mask[j] & flag_word) == empty
                 gc = gt_codes[s:e]
                 labels_blk = labels[s:e]
-                for j in range(m):
-                    w = mask[j]
-                    labels_blk[j] = word_labels[w]
-                    hist[word_cells[(np.int64(gc[j]) << 8) | np.int64(w)] + (j & (N_SUB - 1))] += 1
+                if word_cells.shape[0] > 0:
+                    for j in range(m):
+                        w = mask[j]
+                        labels_blk[j] = word_labels[w]
+                        hist[word_cells[(np.int64(gc[j]) << 8) | np.int64(w)] + (j & (N_SUB - 1))] += 1
+                else:
+                    for j in range(m):
+                        w = mask[j]
+                        labels_blk[j] = word_labels[w]
+                        hist[(gt_cells[gc[j]] + first[w]) * N_SUB + (j & (N_SUB - 1))] += 1
                 continue
             flagged += _lut_pred(mask, box_class, first, m, pred, flag_word)
             if by_code:
@@ -394,8 +400,9 @@ def run_lut_planes(
     if luts.dtype == np.uint8:
         first = _first_class(box_class)
         word_labels = _readonly(class_ids[first])
-        if gt_cells.shape[0]:
-            word_cells = _word_cells(gt_cells.tobytes(), first.tobytes())
+        if gt_codes.dtype == np.uint8 and gt_cells.shape[0]:
+            # For 16-bit truth codes the pairs would be 16.7 M cells: the kernel adds the two.
+            word_cells = _word_cells(gt_cells[:256].tobytes(), first.tobytes())
         first = _readonly(first)
     else:
         first, word_labels = _readonly_empty(np.int32), _readonly_empty(np.uint16)
@@ -409,11 +416,11 @@ def run_lut_planes(
     return labels, _sum_confusion(conf_parts, n_classes), _ignored(conf_parts, n_classes), flagged
 
 
-@functools.lru_cache(maxsize=64)
+@functools.lru_cache(maxsize=16)
 def _word_cells(gt_cells: bytes, first: bytes) -> NDArray[np.int32]:
-    """The histogram cell, times N_SUB, of every (truth code, 8-bit word) pair, at
+    """The histogram cell, times N_SUB, of every (8-bit truth code, 8-bit word) pair, at
     code * 256 + word: the truth code's first cell plus the word's class. Made once per
-    truth table and rule set (it is 65 536 entries), keyed by their bytes."""
+    truth table and rule set (65 536 entries), keyed by their bytes."""
     cells = np.frombuffer(gt_cells, np.int32)[:, None] + np.frombuffer(first, np.int32)[None, :]
     return _readonly((cells * np.int32(N_SUB)).astype(np.int32).reshape(-1))
 
@@ -518,8 +525,8 @@ def threads(n_chunks: int) -> Iterator[int]:
     previous = numba.get_num_threads()
     wanted = max(1, min(n_chunks, numba.config.NUMBA_NUM_THREADS))
     if wanted == previous:
-        # The usual case (the chunk count is the current thread count): each set costs about as
-        # much as a small kernel's launch.
+        # The usual case (the chunk count is the current thread count): a set is a call into
+        # the threading layer, paid twice per kernel for nothing.
         yield n_chunks
         return
     numba.set_num_threads(wanted)

@@ -83,7 +83,7 @@ def test_ignored_truth_cuts_pixels_out_of_both_maps() -> None:
     (dict(pred=np.array([[0, 9]], np.uint16)), "label id"),
     (dict(truth=np.array([[0, 2]], np.int32)), "truth"),
     (dict(truth=np.array([[0, -2]], np.int8)), "truth"),
-    (dict(truth=np.array([[0, 1]], np.int64)), "dtype int32"),
+    (dict(truth=np.array([[0, 1]], np.int64)), "dtype int32 or int8"),
     (dict(truth=np.zeros((2, 2), np.int32)), "shape"),
     (dict(class_ids=np.array([0, 7, 7], np.uint16)), "distinct"),
 ])

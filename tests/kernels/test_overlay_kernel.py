@@ -21,6 +21,8 @@ _values = st.one_of(
     st.integers(-64, 64).map(lambda k: np.float32(np.int32(_KNEE.view(np.int32) + k).view(np.float32))),
     st.integers(0, 255).map(lambda k: np.float32((k / 255) ** 2.2)),
     st.sampled_from([np.nan, np.inf, -np.inf, 0.0, -0.0, 1.0, 1e-45, 1e-38, 0.04045, 0.5]).map(np.float32),
+    # NaN with its sign bit set, and the largest finite float: both beyond +inf's or 1's bit pattern.
+    st.sampled_from([0xFFC00000, 0x7F7FFFFF, 0x3F800001]).map(lambda b: np.uint32(b).view(np.float32)),
 )
 _color = st.tuples(*[st.integers(0, 255)] * 3)
 
@@ -109,3 +111,16 @@ def test_the_kernel_wrapper_names_what_it_expected() -> None:
         kernels.step_bytes(np.zeros(3, np.float32), labels, row_of, steps, 0.5)
     with pytest.raises(ValueError, match=r"steps: expected shape \(rows, C, 2, 255\)"):
         kernels.step_bytes(np.zeros(3, np.float32), labels, np.zeros(65536, np.int32), steps[:, :, :1].copy(), 0.5)
+    unsorted = steps.copy()
+    unsorted[0, 0, 0, :2] = (0.5, 0.25)
+    with pytest.raises(ValueError, match="steps: expected sorted thresholds"):
+        kernels.step_bytes(np.zeros(3, np.float32), labels, np.zeros(65536, np.int32), unsorted, 0.5)
+    with pytest.raises(ValueError, match=r"starts: expected step_starts\(steps\)"):
+        kernels.step_bytes(np.zeros(3, np.float32), labels, np.zeros(65536, np.int32), steps, 0.5,
+                           starts=np.zeros((1, 3, 2, 5), np.uint8))
+
+
+@pytest.mark.parametrize("alpha", [-0.1, 1.5, float("nan")])
+def test_an_alpha_outside_0_1_is_refused(alpha: float) -> None:
+    with pytest.raises(ValueError, match="alpha: expected a weight in"):
+        blend(None, np.zeros((1, 1), np.uint16), [(1, (1, 2, 3))], alpha=alpha)

@@ -186,6 +186,14 @@ def test_lut_over_separate_planes_matches_the_oracle(data: st.DataObject, n_chan
                                          class_ids, None, gt_codes=gt_codes, gt_table=gt_table, n_threads=threads)
     assert np.array_equal(narrow.labels, labels) and np.array_equal(narrow.confusion, want)
     assert narrow.ignored == by_code.ignored
+    # 16-bit truth codes (a half-float stencil's bits) with narrow words: each pixel's cell from two loads.
+    wide_table = rng.integers(-1, n_classes + 1, 65536).astype(np.int32)
+    wide_codes = rng.integers(0, 65536, (h, w)).astype(np.uint16)
+    wide = kernels.classify_planes_lut(tuple(codes), kernels.narrow_luts(luts, n_boxes), valid, box_class,
+                                       class_ids, None, gt_codes=wide_codes, gt_table=wide_table, n_threads=threads)
+    _, want = classify_confusion_lut_reference(codes.astype(np.int64), values, lo, hi, box_class, class_ids,
+                                               wide_table[wide_codes], valid)
+    assert np.array_equal(wide.labels, labels) and np.array_equal(wide.confusion, want)
 
 
 def test_coded_truth_is_checked() -> None:

@@ -300,8 +300,17 @@ def test_a_vector_channel_is_range_checked_unless_its_tables_prove_the_range(
     write_exr(tmp_path / "t.exr", {c: colour[..., i] for i, c in enumerate("RGB")})
     raw = pick_target(read_image_file(tmp_path / "t.exr"), ("R", "G", "B"), name="T")
     if bounded:
-        return  # quantize refuses 1.5 itself: the array path names it (tested above)
+        # quantize refuses 1.5 itself, so the tables' proof holds only for values they list.
+        with pytest.raises(InvalidPixelsError, match=r"decode\[0\] \(quantize\)"):
+            decode_module._chain(spec, raw, {}, "frame f: channel base_color")
+        return
     value, proven = decode_module._chain(spec, raw, {}, "frame f: channel base_color")
     assert not proven
     with pytest.raises(InvalidPixelsError, match=r"values must lie in \[0.0, 1.0\]"):
         decode_module._check_range("base_color", value, np.ones((9, 11), bool), "frame f", "t.exr")
+
+
+def test_an_infinity_in_a_code_table_is_out_of_range_and_nan_is_a_refusal() -> None:
+    assert decode_module._within_range(np.array([np.nan, 0.0, 1.0], np.float32), "base_color")
+    assert not decode_module._within_range(np.array([-np.inf, 0.5], np.float32), "base_color")
+    assert not decode_module._within_range(np.array([0.5, 1.01], np.float32), "base_color")
