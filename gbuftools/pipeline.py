@@ -1636,7 +1636,10 @@ def bench_dir(path: str | Path, *, profile: Profile | str, rules: RuleSet | None
                 if rules is None:
                     continue
                 t2 = time.perf_counter()
-                truth = truth_from_channel(decoded, rules) if rules.ground_truth else None
+                # The truth evaluate scores against: a coded id channel's codes where it has them.
+                truth: IndexArray | CodedTruth | None = None
+                if rules.ground_truth:
+                    truth = coded_truth(decoded, rules) or truth_from_channel(decoded, rules)
                 label_map, _ = classify(decoded, rules, truth=truth)
                 t3 = time.perf_counter()
                 write_image(Path(tmp) / f"{frame.frame_id}.png", label_map.labels)
