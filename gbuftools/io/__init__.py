@@ -7,6 +7,7 @@ import stat
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -274,7 +275,7 @@ def pick_target(image: ImageFile, channels: tuple[str, ...], *, name: str = "",
                 f"{path}: target {name or path.stem} has no channel {ch!r}"
                 + (f" (tried {tried})" if aliases.get(ch) else "")
                 + suggest(ch, available) + f"; the file has: {', '.join(available) or 'none'}")
-        types[ch] = str(data[found].dtype)
+        types[ch] = _type_name(data[found].dtype)
         resolved[ch] = found
         if data[found].dtype not in _STORED_TYPES:
             raise CaptureError(f"{path}: channel {found!r}: unsupported stored pixel type "
@@ -292,6 +293,17 @@ def pick_target(image: ImageFile, channels: tuple[str, ...], *, name: str = "",
     return RawTarget(name or path.stem, path, (int(shape[0]), int(shape[1])), _Normalised(out),
                      tuple(available), types, image.facts.get("lossy") == "True",
                      dict(image.attributes), resolved, tuple(absent), out)
+
+
+_TYPE_NAMES: dict[np.dtype[Any], str] = {}
+
+
+def _type_name(dtype: np.dtype[Any]) -> str:
+    """``str(dtype)``, remembered: numpy builds the name in Python on every call."""
+    name = _TYPE_NAMES.get(dtype)
+    if name is None:
+        name = _TYPE_NAMES[dtype] = str(dtype)
+    return name
 
 
 def read_target(path: Path, channels: tuple[str, ...], *, name: str = "",

@@ -101,12 +101,14 @@ def read_exr(path: Path) -> tuple[dict[str, AnyArray], dict[str, str], dict[str,
                 attributes.setdefault(key, value)
         data_window = header.get("dataWindow")
         display_window = header.get("displayWindow")
-        if data_window is not None and display_window is not None and not all(
-                np.array_equal(a, b) for a, b in zip(data_window, display_window, strict=True)):
-            raise CaptureError(
-                f"{path}: part {part.name() or part.part_index}: data window "
-                f"{[w.tolist() for w in data_window]} differs from display window "
-                f"{[w.tolist() for w in display_window]}; crop or re-export the full frame")
+        if data_window is not None and display_window is not None:
+            # Corners as lists of ints: comparing them costs less than an array comparison each.
+            data_corners = [w.tolist() for w in data_window]
+            display_corners = [w.tolist() for w in display_window]
+            if data_corners != display_corners:
+                raise CaptureError(
+                    f"{path}: part {part.name() or part.part_index}: data window {data_corners} differs "
+                    f"from display window {display_corners}; crop or re-export the full frame")
         compression.add(str(header.get("compression", "")).rsplit(".", 1)[-1])
         # In a multi-part file every channel is named <part>.<channel>, so that a
         # target can be found by its part name (a file holding GBufferA and GBufferB).
