@@ -269,34 +269,50 @@ def _decode_by_table(spec: ChannelSpec, raw: RawTarget, camera: Mapping[str, flo
     return Coded(codes, table, _gather, CHANNELS[spec.name].dtype, flags, _count_flags, fail)
 
 
+class _ByIdentity:
+    """Values derived from long-lived objects that do not change (a profile's channel specs, the
+    cached read-only code tables), keyed by those objects' identities and some plain values, so
+    a frame finds them without rebuilding or hashing the objects. An entry holds its objects,
+    so an id is never reused under it."""
+
+    def __init__(self, size: int) -> None:
+        self._size = size
+        self._entries: dict[tuple[Any, ...], tuple[tuple[object, ...], Any]] = {}
+
+    def get(self, objects: tuple[object, ...], values: tuple[Any, ...], make: Callable[[], Any]) -> Any:
+        key = (*map(id, objects), *values)
+        hit = self._entries.get(key)
+        if hit is not None and all(a is b for a, b in zip(hit[0], objects, strict=True)):
+            return hit[1]
+        value = make()
+        if len(self._entries) >= self._size:
+            self._entries.clear()
+        self._entries[key] = (objects, value)
+        return value
+
+
 _Plan = tuple[tuple[Any, ...], AnyArray, AnyArray | None]
-# Per channel spec, stored type and camera: what _decode_by_table needs of its code table,
-# found on a channel's first frame rather than on each (the key alone is a dozen small
-# objects, hashed three times). Entries hold their spec, so an id is not reused under them.
-_PLANS: dict[tuple[int, str, tuple[tuple[str, float], ...]], tuple[ChannelSpec, _Plan | None]] = {}
+_PLANS = _ByIdentity(1024)
 
 
 def _table_plan(spec: ChannelSpec, raw: RawTarget, camera: Mapping[str, float]) -> _Plan | None:
     """``(key, table, flags or None)`` of the channel's code table, or None when its chain
-    has none (see :func:`_table_key`) or an op without a stated domain refused some code."""
+    has none (see :func:`_table_key`) or an op without a stated domain refused some code.
+    Found on a channel's first frame for its stored type and camera, not on each (the key
+    alone is a dozen small objects, hashed three times)."""
     stored = raw.stored.get(spec.components[0]) if len(spec.components) == 1 else None
-    memo = (id(spec), "" if stored is None else stored.dtype.str, tuple(sorted(camera.items())))
-    hit = _PLANS.get(memo)
-    if hit is not None and hit[0] is spec:
-        return hit[1]
-    key = _table_key(spec, raw, camera)
-    plan = None
-    if key is not None:
+
+    def make() -> _Plan | None:
+        key = _table_key(spec, raw, camera)
+        if key is None:
+            return None
         try:
             table = _code_table(key)
         except OpInputError:
-            pass
-        else:
-            plan = (key, table, _code_flags(key, spec.name) if _any_flag(key, spec.name) else None)
-    if len(_PLANS) >= 1024:
-        _PLANS.clear()
-    _PLANS[memo] = (spec, plan)
-    return plan
+            return None
+        return key, table, _code_flags(key, spec.name) if _any_flag(key, spec.name) else None
+
+    return _PLANS.get((spec,), ("" if stored is None else stored.dtype.str, tuple(sorted(camera.items()))), make)
 
 
 def _materialise(spec: ChannelSpec, raw: RawTarget, camera: Mapping[str, float], where: str,
@@ -335,7 +351,7 @@ def _by_component_tables(spec: ChannelSpec, raw: RawTarget, camera: Mapping[str,
     params = tuple((c.op, tuple(sorted(c.resolve(dict(camera)).items()))) for c in spec.ops[:n])
     from gbuftools.kernels import gather_components, unorm_codes
 
-    tables, planes = [], []
+    tables, planes, keys = [], [], []
     for comp in spec.components:
         stored = raw.stored.get(comp)
         if stored is None:
@@ -355,6 +371,7 @@ def _by_component_tables(spec: ChannelSpec, raw: RawTarget, camera: Mapping[str,
         except OpInputError:
             return None, 0, False
         planes.append(codes)
+        keys.append(key)
     if len({(c.dtype, c.shape) for c in planes}) != 1:
         return None, 0, False
     if n < len(spec.ops):
@@ -369,30 +386,22 @@ def _by_component_tables(spec: ChannelSpec, raw: RawTarget, camera: Mapping[str,
     value, refused = gather_components(tables, planes)
     if refused:
         return None, 0, False
-    return value, n, all(_within_range(t, spec.name) for t in tables)
+    return value, n, all(_in_range(k, spec.name) for k in keys)
+
+
+@functools.lru_cache(maxsize=256)
+def _in_range(key: tuple[Any, ...], name: str) -> bool:
+    return _within_range(_code_table(key), name)
 
 
 def _within_range(table: AnyArray, name: str) -> bool:
-    """Whether every value in a float code table lies in the channel's canonical range
-    (with the range check's tolerance), found once per table."""
-    key = (id(table), name)
-    hit = _IN_RANGE.get(key)
-    if hit is not None and hit[0] is table:
-        return hit[1]
+    """Whether every value in a float code table lies in the channel's canonical range (with
+    the range check's tolerance)."""
     canon = CHANNELS[name]
     # NaN marks a refused code, which the gather reports; an infinity is a value like any other.
     values = table[~np.isnan(table)]
-    inside = bool(values.size == 0 or (float(values.min()) >= canon.lo - RANGE_TOLERANCE
-                                       and float(values.max()) <= canon.hi + RANGE_TOLERANCE))
-    if not table.flags.writeable:
-        if len(_IN_RANGE) >= 512:
-            _IN_RANGE.clear()
-        _IN_RANGE[key] = (table, inside)
-    return inside
-
-
-# Code tables (cached, read-only) by identity; entries hold them, so an id is not reused.
-_IN_RANGE: dict[tuple[int, str], tuple[AnyArray, bool]] = {}
+    return bool(values.size == 0 or (float(values.min()) >= canon.lo - RANGE_TOLERANCE
+                                     and float(values.max()) <= canon.hi + RANGE_TOLERANCE))
 
 
 def _op_failed(where: str, i: int, op: str, raw: RawTarget, err: OpInputError) -> InvalidPixelsError:
@@ -465,9 +474,7 @@ def _names(spec: ChannelSpec, raw: RawTarget, side_files: list[str]) -> tuple[di
     return names, ""
 
 
-# Packed keep tables by the identity of the code table and flags they come from, which are
-# cached and read-only (_code_table, _code_flags): entries hold both, so an id is not reused.
-_KEEP_TABLES: dict[tuple[int, int, bool], tuple[AnyArray, AnyArray | None, AnyArray]] = {}
+_KEEP_TABLES = _ByIdentity(512)
 
 
 def _keep_table(table: AnyArray, flags: AnyArray | None, finite: bool, code_type: np.dtype[Any]) -> AnyArray:
@@ -475,22 +482,17 @@ def _keep_table(table: AnyArray, flags: AnyArray | None, finite: bool, code_type
     and its marked codes, made once per code table rather than once per frame."""
     from gbuftools.kernels import pack_keep
 
-    key = (id(table), id(flags), finite)
-    hit = _KEEP_TABLES.get(key)
-    if hit is not None and hit[0] is table and hit[1] is flags:
-        return hit[2]
-    with np.errstate(invalid="ignore"):
-        if finite:
-            keep = np.ones(table.shape, bool) if table.dtype.kind == "u" else np.isfinite(table)
-        else:
-            keep = np.asarray(table != 0, bool)
-    packed = pack_keep(keep, flags, np.iinfo(code_type).max + 1)
+    def make() -> AnyArray:
+        with np.errstate(invalid="ignore"):
+            if finite:
+                keep = np.ones(table.shape, bool) if table.dtype.kind == "u" else np.isfinite(table)
+            else:
+                keep = np.asarray(table != 0, bool)
+        return pack_keep(keep, flags, np.iinfo(code_type).max + 1)
+
     if table.flags.writeable or (flags is not None and flags.flags.writeable):
-        return packed  # a table someone may still change is not one to remember
-    if len(_KEEP_TABLES) >= 512:
-        _KEEP_TABLES.clear()
-    _KEEP_TABLES[key] = (table, flags, packed)
-    return packed
+        return make()  # a table someone may still change is not one to remember
+    return _KEEP_TABLES.get((table, flags), (finite,), make)
 
 
 def _valid_mask(profile: Profile, channels: Mapping[str, AnyArray], coded: Mapping[str, Coded],
