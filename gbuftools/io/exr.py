@@ -6,6 +6,9 @@ import contextlib
 import functools
 import io
 import os
+import sys
+import threading
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -48,6 +51,62 @@ def _threads_for(path: Path) -> int:
     return 1 if str(header.get("compression", "")).endswith("NO_COMPRESSION") else threads
 
 
+class _ByThread(io.TextIOBase):
+    """sys.stdout while threads read EXR files: what a reading thread prints goes to its own
+    buffer, everything else to the stream that was there before."""
+
+    def __init__(self, target: object) -> None:
+        super().__init__()
+        self.target = target
+
+    def write(self, text: str) -> int:
+        buffer = _BUFFERS.get(threading.get_ident())
+        if buffer is not None:
+            return buffer.write(text)
+        # print() to a None sys.stdout (pythonw) writes nothing; so does this.
+        return len(text) if self.target is None else self.target.write(text)  # type: ignore[attr-defined]
+
+    def flush(self) -> None:
+        if threading.get_ident() not in _BUFFERS and self.target is not None:
+            self.target.flush()  # type: ignore[attr-defined]
+
+    def __getattr__(self, name: str) -> object:
+        return getattr(self.target, name)
+
+
+_CAPTURING = threading.Lock()
+_BUFFERS: dict[int, io.StringIO] = {}
+# One proxy per stream it stood in for, never dropped: print() holds sys.stdout by a borrowed
+# reference, so a proxy freed by the restore while another thread prints through it would be
+# used after it is gone. Each entry holds its stream, so the id stays that stream's.
+_PROXIES: dict[int, _ByThread] = {}
+
+
+@contextlib.contextmanager
+def _printed() -> Iterator[io.StringIO]:
+    """What the calling thread prints meanwhile, kept from sys.stdout. contextlib.redirect_stdout
+    swaps the one sys.stdout of the process: two threads reading at once (a thread pool, a Dask
+    worker's task threads) would each catch the other's warnings, and the later restore would
+    leave a buffer in sys.stdout for good."""
+    buffer = io.StringIO()
+    ident = threading.get_ident()
+    with _CAPTURING:
+        if not _BUFFERS and not isinstance(sys.stdout, _ByThread):
+            proxy = _PROXIES.get(id(sys.stdout))
+            if proxy is None or proxy.target is not sys.stdout:
+                proxy = _PROXIES[id(sys.stdout)] = _ByThread(sys.stdout)
+            sys.stdout = proxy
+        _BUFFERS[ident] = buffer
+    try:
+        yield buffer
+    finally:
+        with _CAPTURING:
+            del _BUFFERS[ident]
+            # Someone else's stream put in meanwhile stays; theirs to restore.
+            if not _BUFFERS and isinstance(sys.stdout, _ByThread):
+                sys.stdout = sys.stdout.target  # type: ignore[assignment]
+
+
 def _refuse_unless_exr(path: Path) -> None:
     """Raise naming what a file that OpenEXR could not read starts with, if not the EXR magic
     number. Checked only then: OpenEXR refuses such a file itself, and opening every file of
@@ -73,9 +132,8 @@ def read_exr(path: Path) -> tuple[dict[str, AnyArray], dict[str, str], dict[str,
     # When the pixel data is damaged (a truncated file) the binding does not
     # raise: it prints a warning to sys.stdout and returns a file with no parts.
     # Catch that text, so it names the problem here instead of reaching stdout.
-    printed = io.StringIO()
     try:
-        with contextlib.redirect_stdout(printed):
+        with _printed() as printed:
             f = OpenEXR.File(str(path), separate_channels=True, num_threads=_threads_for(path))
     except Exception as err:  # OpenEXR reports every failure as a bare RuntimeError
         _refuse_unless_exr(path)

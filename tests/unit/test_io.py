@@ -10,7 +10,10 @@ from __future__ import annotations
 import os
 import shutil
 import struct
+import sys
+import threading
 import zlib
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -397,6 +400,50 @@ def test_truncated_exr_is_reported_wherever_it_is_cut(tmp_path: Path) -> None:
             read_raw(path)
         assert str(path) in str(err.value), cut
         assert ("truncated" in str(err.value) or "not an OpenEXR file" in str(err.value)), cut
+
+
+def test_threads_reading_at_once_each_get_their_own_damage_report(tmp_path: Path, capsys) -> None:
+    # OpenEXR's binding prints why a cut file's pixels could not be read instead of raising.
+    # Caught by swapping sys.stdout, threads reading at once (a thread pool, a Dask worker)
+    # would catch each other's reasons and the other threads' output, and could leave a
+    # buffer in sys.stdout for good.
+    good = FRAME / "GBufferA.exr"
+    data = good.read_bytes()
+    cut = tmp_path / "cut.exr"
+    cut.write_bytes(data[: len(data) * 2 // 3])
+    before = sys.stdout
+    done = threading.Event()
+    printed: list[str] = []
+    failed: list[BaseException] = []
+
+    def chatter() -> None:
+        try:
+            while not done.is_set():
+                printed.append(f"chatter {len(printed)}")
+                print(printed[-1])  # noqa: T201 - the output under test
+        except BaseException as err:  # a print through a freed stream; the assertion below reports it
+            failed.append(err)
+
+    def read(i: int) -> str | None:
+        try:
+            read_raw(cut if i % 2 else good)
+        except CaptureError as err:
+            return str(err)
+        return None
+
+    talker = threading.Thread(target=chatter)
+    talker.start()
+    try:
+        with ThreadPoolExecutor(6) as pool:
+            reports = list(pool.map(read, range(300)))
+    finally:
+        done.set()
+        talker.join()
+    assert not failed and sys.stdout is before
+    assert all(r is None for r in reports[::2]), [r for r in reports[::2] if r][:2]
+    reason = f"{cut}: corrupt or truncated EXR file (Warning: Exception raised reading pixel data for part 0"
+    assert all(r is not None and r.startswith(reason) and "chatter" not in r for r in reports[1::2])
+    assert capsys.readouterr().out.splitlines() == printed
 
 
 def test_equal_data_and_display_windows_away_from_the_origin_are_accepted(tmp_path: Path) -> None:
