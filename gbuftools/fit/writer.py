@@ -13,11 +13,12 @@ from gbuftools.errors import OutputError, OutputExistsError
 from gbuftools.io import write_bytes_atomic
 from gbuftools.rules import FORMAT
 
-_BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+$")
+_BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
 
 
 def _key(name: str) -> str:
-    return name if _BARE_KEY.match(name) else json.dumps(name)
+    # fullmatch: "$" also matches before a final newline, which would leave "plant\n" bare.
+    return name if _BARE_KEY.fullmatch(name) else _string(name)
 
 
 def _number(v: float | int) -> str:
@@ -29,7 +30,9 @@ def _number(v: float | int) -> str:
 
 
 def _string(s: str) -> str:
-    return json.dumps(s, ensure_ascii=False)
+    # A JSON string is a TOML basic string, except that TOML also wants DEL escaped and has no
+    # surrogate-pair escapes (hence the characters themselves, not ensure_ascii).
+    return json.dumps(s, ensure_ascii=False).replace("\x7f", "\\u007f")
 
 
 def rules_text(*, rules_id: str, description: str, classes: Sequence[dict[str, Any]],

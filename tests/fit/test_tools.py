@@ -8,6 +8,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from gbuftools.errors import FitError
 from gbuftools.fit import fit_rules, parse_class, rules_text
@@ -112,6 +114,26 @@ def test_written_rules_round_trip_with_components_and_open_sides(tmp_path: Path)
     assert rules.ground_truth is not None and rules.ground_truth.values == (("plant", (1, 2)),)
     assert parse_rules(tomllib.loads(text), "x").digest == rules.digest
     assert text.startswith("# a comment\n# scores: none\n")
+
+
+# Text a TOML file can hold: any character but lone surrogates, which UTF-8 cannot encode.
+_TEXT = st.text(st.characters(exclude_categories=("Cs",)), max_size=12)
+
+
+@given(names=st.lists(_TEXT, min_size=1, max_size=3, unique=True), description=_TEXT, rules_id=_TEXT)
+def test_written_rules_are_toml_for_any_class_name_and_text(names: list[str], description: str,
+                                                             rules_id: str) -> None:
+    # Class names reach the file as keys of [ground_truth.classes]; a name ending in a newline
+    # once passed the bare-key test ("$" matches before a final newline), and DEL is legal in
+    # JSON strings but not in TOML ones.
+    text = rules_text(rules_id=rules_id, description=description, header=[],
+                      classes=[{"name": n, "id": i + 1, "color": [1, 2, 3], "boxes": [(("roughness", 0.0, 0.5),)]}
+                               for i, n in enumerate(names)],
+                      ground_truth={"channel": "stencil", "classes": {n: [i + 1] for i, n in enumerate(names)}})
+    doc = tomllib.loads(text)
+    assert [c["name"] for c in doc["classes"]] == names
+    assert list(doc["ground_truth"]["classes"]) == names
+    assert (doc["id"], doc["description"]) == (rules_id, description)
 
 
 def test_single_frame_fit_says_scores_are_training_scores(tmp_path: Path) -> None:
