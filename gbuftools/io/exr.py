@@ -8,8 +8,9 @@ import io
 import os
 import sys
 import threading
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import OpenEXR
@@ -51,12 +52,12 @@ def _threads_for(path: Path) -> int:
     return 1 if str(header.get("compression", "")).endswith("NO_COMPRESSION") else threads
 
 
-class _ByThread(io.TextIOBase):
-    """sys.stdout while threads read EXR files: what a reading thread prints goes to its own
-    buffer, everything else to the stream that was there before."""
+class _ByThread:
+    """Stands in for sys.stdout while threads read EXR files: what a reading thread prints goes
+    to its own buffer, everything else to the stream it stands in for. Not an io.TextIOBase:
+    that base would answer encoding, fileno(), isatty() and close() itself instead of the stream."""
 
-    def __init__(self, target: object) -> None:
-        super().__init__()
+    def __init__(self, target: Any) -> None:
         self.target = target
 
     def write(self, text: str) -> int:
@@ -64,22 +65,38 @@ class _ByThread(io.TextIOBase):
         if buffer is not None:
             return buffer.write(text)
         # print() to a None sys.stdout (pythonw) writes nothing; so does this.
-        return len(text) if self.target is None else self.target.write(text)  # type: ignore[attr-defined]
+        return len(text) if self.target is None else int(self.target.write(text))
+
+    def writelines(self, lines: Iterable[str]) -> None:
+        for text in lines:
+            self.write(text)
 
     def flush(self) -> None:
         if threading.get_ident() not in _BUFFERS and self.target is not None:
-            self.target.flush()  # type: ignore[attr-defined]
+            self.target.flush()
 
-    def __getattr__(self, name: str) -> object:
-        return getattr(self.target, name)
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.__dict__["target"], name)
 
 
 _CAPTURING = threading.Lock()
 _BUFFERS: dict[int, io.StringIO] = {}
-# One proxy per stream it stood in for, never dropped: print() holds sys.stdout by a borrowed
-# reference, so a proxy freed by the restore while another thread prints through it would be
-# used after it is gone. Each entry holds its stream, so the id stays that stream's.
+# print() holds sys.stdout by a borrowed reference (CPython 3.11), so a stand-in freed by a
+# restore while another thread still prints through it would be used after it is gone. So
+# they are kept, one per stream, a few streams back; each entry holds its stream, so the id
+# stays that stream's.
 _PROXIES: dict[int, _ByThread] = {}
+_PROXIES_KEPT = 16
+
+
+def _stand_in(stream: Any) -> _ByThread:
+    proxy = _PROXIES.pop(id(stream), None)
+    if proxy is None:
+        proxy = _ByThread(stream)
+        while len(_PROXIES) >= _PROXIES_KEPT:
+            del _PROXIES[next(iter(_PROXIES))]
+    _PROXIES[id(stream)] = proxy  # the newest last, so the oldest go first
+    return proxy
 
 
 @contextlib.contextmanager
@@ -91,20 +108,24 @@ def _printed() -> Iterator[io.StringIO]:
     buffer = io.StringIO()
     ident = threading.get_ident()
     with _CAPTURING:
-        if not _BUFFERS and not isinstance(sys.stdout, _ByThread):
-            proxy = _PROXIES.get(id(sys.stdout))
-            if proxy is None or proxy.target is not sys.stdout:
-                proxy = _PROXIES[id(sys.stdout)] = _ByThread(sys.stdout)
-            sys.stdout = proxy
+        # Whenever sys.stdout is not a stand-in, even with other reads in flight: code that
+        # swapped in its own stream meanwhile would otherwise get this thread's warnings.
+        if not isinstance(sys.stdout, _ByThread):
+            sys.stdout = _stand_in(sys.stdout)  # type: ignore[assignment]
+        outer = _BUFFERS.get(ident)
         _BUFFERS[ident] = buffer
     try:
         yield buffer
     finally:
         with _CAPTURING:
-            del _BUFFERS[ident]
-            # Someone else's stream put in meanwhile stays; theirs to restore.
+            if outer is None:
+                del _BUFFERS[ident]
+            else:
+                _BUFFERS[ident] = outer
+            # A stream someone put in meanwhile stays, theirs to restore; if their restore puts
+            # a stand-in back, it only passes writes on until the next read takes it out.
             if not _BUFFERS and isinstance(sys.stdout, _ByThread):
-                sys.stdout = sys.stdout.target  # type: ignore[assignment]
+                sys.stdout = sys.stdout.target
 
 
 def _refuse_unless_exr(path: Path) -> None:
@@ -129,9 +150,10 @@ def read_exr(path: Path) -> tuple[dict[str, AnyArray], dict[str, str], dict[str,
     multi-part file each channel name is prefixed with its part's name, and an
     attribute that several parts carry keeps the first part's value.
     """
-    # When the pixel data is damaged (a truncated file) the binding does not
-    # raise: it prints a warning to sys.stdout and returns a file with no parts.
-    # Catch that text, so it names the problem here instead of reaching stdout.
+    # When the pixel data is damaged (a truncated file) the binding does not raise: it prints
+    # a warning to sys.stdout and leaves the part out, so a single-part file comes back with
+    # no parts and a multi-part one without the damaged part. The text is the one sign in the
+    # second case; catch it, so it names the problem here instead of reaching stdout.
     try:
         with _printed() as printed:
             f = OpenEXR.File(str(path), separate_channels=True, num_threads=_threads_for(path))

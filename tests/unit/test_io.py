@@ -7,6 +7,7 @@ OpenImageIO or by a small independent PNG encoder below, and read back through
 
 from __future__ import annotations
 
+import io
 import os
 import shutil
 import struct
@@ -418,10 +419,12 @@ def test_threads_reading_at_once_each_get_their_own_damage_report(tmp_path: Path
 
     def chatter() -> None:
         try:
-            while not done.is_set():
+            while not done.wait(0.0001):
                 printed.append(f"chatter {len(printed)}")
                 print(printed[-1])  # noqa: T201 - the output under test
-        except BaseException as err:  # a print through a freed stream; the assertion below reports it
+        except BaseException as err:
+            # A print through a stand-in freed under it finds its attributes gone (when it does
+            # not crash the run outright).
             failed.append(err)
 
     def read(i: int) -> str | None:
@@ -444,6 +447,53 @@ def test_threads_reading_at_once_each_get_their_own_damage_report(tmp_path: Path
     reason = f"{cut}: corrupt or truncated EXR file (Warning: Exception raised reading pixel data for part 0"
     assert all(r is not None and r.startswith(reason) and "chatter" not in r for r in reports[1::2])
     assert capsys.readouterr().out.splitlines() == printed
+
+
+def test_a_stream_swapped_in_while_another_thread_reads_gets_no_warnings(capsys) -> None:
+    from gbuftools.io.exr import _printed
+
+    before = sys.stdout
+    inside, leave = threading.Event(), threading.Event()
+    caught: list[str] = []
+
+    def reader() -> None:
+        with _printed() as mine:
+            inside.set()
+            leave.wait(10)
+            print("the reader's")  # noqa: T201 - the output under test
+        caught.append(mine.getvalue())
+
+    thread = threading.Thread(target=reader)
+    thread.start()
+    inside.wait(10)
+    theirs = io.StringIO()
+    try:
+        sys.stdout = theirs  # someone's redirect_stdout, with a read in flight
+        with _printed() as outer:
+            with _printed() as inner:
+                print("inner")  # noqa: T201 - the output under test
+            print("outer")  # noqa: T201 - the output under test
+        print("theirs")  # noqa: T201 - the output under test
+    finally:
+        leave.set()
+        thread.join()
+        left = sys.stdout
+        sys.stdout = before
+    assert (inner.getvalue(), outer.getvalue(), caught) == ("inner\n", "outer\n", ["the reader's\n"])
+    assert theirs.getvalue() == "theirs\n" and left is theirs
+    assert capsys.readouterr().out == ""
+
+
+def test_the_stand_in_for_stdout_answers_as_the_stream_does(capsys) -> None:
+    from gbuftools.io.exr import _printed
+
+    real = sys.stdout
+    with _printed():
+        proxy = sys.stdout
+        assert proxy is not real
+        assert (proxy.encoding, proxy.errors, proxy.isatty(), proxy.writable()) == (
+            real.encoding, real.errors, real.isatty(), real.writable())
+    assert sys.stdout is real
 
 
 def test_equal_data_and_display_windows_away_from_the_origin_are_accepted(tmp_path: Path) -> None:
