@@ -150,7 +150,7 @@ def _entries(attributes: Mapping[str, str]) -> dict[str, dict[str, str]]:
 def _layer_channels(name: str, channel_names: Iterable[str]) -> tuple[tuple[str, ...], ...]:
     """The file channels of layer ``name``: ``<name>NN.<r|g|b|a>`` in any case, after
     any multi-part prefix, grouped by NN in order."""
-    pattern = re.compile(rf"(?:^|.*\.){re.escape(name)}(\d\d)\.([rgbaRGBA])$")
+    pattern = re.compile(rf"(?:^|.*\.){re.escape(name)}(\d\d)\.([rgbaRGBA])\Z")
     found: dict[int, dict[str, str]] = {}
     for ch in channel_names:
         m = pattern.match(ch)

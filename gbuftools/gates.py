@@ -17,7 +17,7 @@ from gbuftools.report import Report, to_jsonable
 SUMMARY_METRICS = ("pixel_accuracy", "mean_iou", "mean_boundary_f")
 CLASS_METRICS = ("iou", "dice", "precision", "recall", "boundary_f")
 BOUNDARY_METRICS = ("mean_boundary_f", "boundary_f")
-_CLASS_REF = re.compile(r"^class:(?P<cls>.+)\.(?P<metric>[a-z_]+)$")
+_CLASS_REF = re.compile(r"^class:(?P<cls>.+)\.(?P<metric>[a-z_]+)\Z")
 
 
 @dataclass(frozen=True, slots=True)

@@ -31,7 +31,8 @@ def natural_key(text: str) -> tuple[tuple[int, int | str], ...]:
 def _template_regex(template: str, extensions: Iterable[str]) -> re.Pattern[str]:
     head, _, tail = template.partition("{frame}")
     exts = "|".join(re.escape(e) for e in extensions)
-    return re.compile(rf"^{re.escape(head)}(?P<frame>[^/]+?){re.escape(tail)}\.(?:{exts})$",
+    # \Z, not $: "$" also matches before a final newline, so "f1_GBufferA.exr\n" was f1's GBufferA.
+    return re.compile(rf"^{re.escape(head)}(?P<frame>[^/]+?){re.escape(tail)}\.(?:{exts})\Z",
                       re.IGNORECASE)
 
 

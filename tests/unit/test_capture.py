@@ -87,6 +87,18 @@ def test_flat_layout_with_frame_ids_holding_underscores(unreal: Profile, tmp_pat
     assert found[1].files["GBufferA"] == tmp_path / "shot_01_take_2_GBufferA.exr"
 
 
+def test_a_name_that_only_ends_in_a_newline_after_the_extension_is_not_a_target(unreal: Profile,
+                                                                                  tmp_path: Path) -> None:
+    # "$" also matches before a final newline: "f1_GBufferA.exr\n" passed for f1's GBufferA.
+    flat_frame(tmp_path, "f1", ("GBufferB", "GBufferC", "SceneDepth"))
+    touch(tmp_path, "f1_GBufferA.exr\n")
+    (frame,) = frames_of(unreal, tmp_path)
+    assert frame.missing == ("GBufferA",) and "GBufferA" not in frame.files
+    touch(tmp_path, "f1_GBufferA.exr")
+    (frame,) = frames_of(unreal, tmp_path)
+    assert frame.files["GBufferA"] == tmp_path / "f1_GBufferA.exr"
+
+
 def test_target_names_that_extend_another_are_kept_apart(unreal: Profile, tmp_path: Path) -> None:
     # SceneDepth may also be saved as SceneDepthZ; neither name may swallow the other's frame id.
     flat_frame(tmp_path, "f1", ("GBufferA", "GBufferB", "GBufferC"))
