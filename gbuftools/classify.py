@@ -7,6 +7,7 @@ from fnmatch import fnmatchcase
 
 import numpy as np
 
+from gbuftools._memo import ByIdentity
 from gbuftools._typing import AnyArray, IndexArray, LabelArray
 from gbuftools.channels import split_component
 from gbuftools.errors import CaptureError, RulesError
@@ -88,10 +89,28 @@ def coded_truth(frame: Frame, rules: RuleSet) -> CodedTruth | None:
     gt = rules.ground_truth
     if gt is None or gt.channel not in frame.coded:
         return None
-    keys, mapped = _truth_pairs(frame, rules)
     coded = frame.coded[gt.channel]
+    if gt.names or coded.table.flags.writeable:
+        # Names map through this frame's manifest; a table someone may change is not one to remember.
+        keys, mapped = _truth_pairs(frame, rules)
+        table = _lookup(coded.table, keys, mapped, 0)
+    else:
+        frame.require(gt.channel)
+        table = _TRUTH_TABLES.get((rules, coded.table), (),
+                                  lambda: _frozen(_lookup(coded.table, *_truth_pairs(frame, rules), 0)))
     coded.verify(frame.valid)
-    return CodedTruth(coded.codes, _lookup(coded.table, keys, mapped, 0))
+    return CodedTruth(coded.codes, table)
+
+
+# The class index of every code of a truth channel's code table, per rule set and table.
+_TRUTH_TABLES = ByIdentity(64)
+# A truth table with ignore_in_eval applied, per table and rule set.
+_SCORED_TABLES = ByIdentity(64)
+
+
+def _frozen(a: AnyArray) -> AnyArray:
+    a.flags.writeable = False
+    return a
 
 
 def _truth_pairs(frame: Frame, rules: RuleSet) -> tuple[AnyArray, IndexArray]:
@@ -244,7 +263,7 @@ def _code_inputs(frame: Frame, rules: RuleSet, refs: tuple[str, ...], lo: AnyArr
                     marked = np.zeros(LUT_SIZE, bool)
                     marked[:c.flags.shape[0]] = c.flags != 0
                     luts[i] |= marked.astype(np.uint64) << np.uint64(flag_bit)
-        hit = _LUT_CACHE[key] = (tables, narrow_luts(luts, lo.shape[0] + (flag_bit is not None)), flag_bit)
+        hit = _LUT_CACHE[key] = (tables, _frozen(narrow_luts(luts, lo.shape[0] + (flag_bit is not None))), flag_bit)
     codes = tuple(c.codes for c in coded)
     if len({c.dtype for c in codes}) > 1:
         codes = tuple(c.astype(np.uint16) for c in codes)
@@ -286,8 +305,14 @@ def classify(frame: Frame, rules: RuleSet, *, truth: IndexArray | CodedTruth | N
             raise CaptureError(f"frame {frame.id}: ground truth is {truth.shape[0]}x{truth.shape[1]} "
                                f"but the frame is {frame.size[0]}x{frame.size[1]} (height x width)")
         if isinstance(truth, CodedTruth):
-            # ignore_in_eval is applied once per code, not per pixel.
-            truth = CodedTruth(truth.codes, np.ascontiguousarray(ignore_in_eval(truth.table, rules), np.int32))
+            # ignore_in_eval is applied once per code, not per pixel, and once per table.
+            table = truth.table
+
+            def scored() -> IndexArray:
+                return np.ascontiguousarray(ignore_in_eval(table, rules), np.int32)
+
+            truth = CodedTruth(truth.codes, scored() if table.flags.writeable else
+                               _SCORED_TABLES.get((table, rules), (), lambda: _frozen(scored().copy())))
         else:
             truth = np.ascontiguousarray(ignore_in_eval(truth, rules), dtype=np.int32)
     from_codes = _code_inputs(frame, rules, compiled.refs, compiled.lo, compiled.hi)

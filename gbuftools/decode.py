@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 
 from gbuftools import cryptomatte
+from gbuftools._memo import ByIdentity
 from gbuftools._typing import AnyArray, BoolArray
 from gbuftools.channels import CHANNELS
 from gbuftools.errors import CaptureError, InvalidPixelsError, ProfileError
@@ -269,30 +270,8 @@ def _decode_by_table(spec: ChannelSpec, raw: RawTarget, camera: Mapping[str, flo
     return Coded(codes, table, _gather, CHANNELS[spec.name].dtype, flags, _count_flags, fail)
 
 
-class _ByIdentity:
-    """Values derived from long-lived objects that do not change (a profile's channel specs, the
-    cached read-only code tables), keyed by those objects' identities and some plain values, so
-    a frame finds them without rebuilding or hashing the objects. An entry holds its objects,
-    so an id is never reused under it."""
-
-    def __init__(self, size: int) -> None:
-        self._size = size
-        self._entries: dict[tuple[Any, ...], tuple[tuple[object, ...], Any]] = {}
-
-    def get(self, objects: tuple[object, ...], values: tuple[Any, ...], make: Callable[[], Any]) -> Any:
-        key = (*map(id, objects), *values)
-        hit = self._entries.get(key)
-        if hit is not None and all(a is b for a, b in zip(hit[0], objects, strict=True)):
-            return hit[1]
-        value = make()
-        if len(self._entries) >= self._size:
-            self._entries.clear()
-        self._entries[key] = (objects, value)
-        return value
-
-
 _Plan = tuple[tuple[Any, ...], AnyArray, AnyArray | None]
-_PLANS = _ByIdentity(1024)
+_PLANS = ByIdentity(1024)
 
 
 def _table_plan(spec: ChannelSpec, raw: RawTarget, camera: Mapping[str, float]) -> _Plan | None:
@@ -474,7 +453,7 @@ def _names(spec: ChannelSpec, raw: RawTarget, side_files: list[str]) -> tuple[di
     return names, ""
 
 
-_KEEP_TABLES = _ByIdentity(512)
+_KEEP_TABLES = ByIdentity(512)
 
 
 def _keep_table(table: AnyArray, flags: AnyArray | None, finite: bool, code_type: np.dtype[Any]) -> AnyArray:

@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from gbuftools._memo import ByIdentity
 from gbuftools._toml import Table, read_toml
 from gbuftools._typing import AnyArray
 from gbuftools.channels import CHANNELS, split_component, suggest
@@ -84,6 +85,9 @@ class CompiledRules:
     class_ids: AnyArray
 
 
+_COMPILED = ByIdentity(64)
+
+
 @dataclass(frozen=True, slots=True)
 class RuleSet:
     """An ordered list of classes; the first class whose box matches a pixel wins.
@@ -121,6 +125,11 @@ class RuleSet:
         return tuple(dict.fromkeys(ref for c in self.classes for b in c.boxes for ref, _, _ in b.bounds))
 
     def compile(self) -> CompiledRules:
+        """The dense arrays, made once per rule set and read-only: classification asks for
+        them on every frame."""
+        return _COMPILED.get((self,), (), self._compile)
+
+    def _compile(self) -> CompiledRules:
         refs = self.refs
         boxes = [(i + 1, b) for i, c in enumerate(self.classes) for b in c.boxes]
         lo = np.full((len(boxes), len(refs)), -np.inf, dtype=np.float32)
@@ -129,11 +138,11 @@ class RuleSet:
             for ref, blo, bhi in box.bounds:
                 lo[b, refs.index(ref)] = blo
                 hi[b, refs.index(ref)] = bhi
-        return CompiledRules(
-            refs=refs, lo=lo, hi=hi,
-            box_class=np.array([k for k, _ in boxes], dtype=np.int32),
-            class_ids=np.array([0, *(c.id for c in self.classes)], dtype=np.uint16),
-        )
+        box_class = np.array([k for k, _ in boxes], dtype=np.int32)
+        class_ids = np.array([0, *(c.id for c in self.classes)], dtype=np.uint16)
+        for a in (lo, hi, box_class, class_ids):
+            a.flags.writeable = False
+        return CompiledRules(refs=refs, lo=lo, hi=hi, box_class=box_class, class_ids=class_ids)
 
     def to_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {

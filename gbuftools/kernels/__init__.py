@@ -13,7 +13,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from gbuftools.kernels._classify import default_thread_count, run_classify, run_lut_planes
+from gbuftools._memo import ByIdentity
+from gbuftools.kernels._classify import LutPrep, default_thread_count, lut_prep, run_classify, run_lut_planes
 from gbuftools.kernels._classify import threads as _threads_ctx
 
 __all__ = [
@@ -321,6 +322,8 @@ def _thread_count(n_threads: Any) -> int:
 
 LUT_SIZE = 65536
 MAX_LUT_BOXES = 64
+# lut_prep's tables per rule set, truth table, truth code type and flag bit.
+_LUT_PREPS = ByIdentity(64)
 _LUT_WORDS = (np.dtype(np.uint8), np.dtype(np.uint16), np.dtype(np.uint32), np.dtype(np.uint64))
 
 
@@ -680,14 +683,21 @@ def classify_planes_lut(
     # Read-only views throughout: the kernel is compiled per argument type, and writable
     # and read-only arrays are different types to numba (a mixed tuple would not even be
     # homogeneous), so one type per channel count and code type keeps the cache small.
+    tables = (luts, box_class, class_ids, gt_table)
+    code_type = None if gt_codes is None else gt_codes.dtype
+
+    def prep() -> LutPrep:
+        return lut_prep(_readonly(luts), _readonly(box_class), _readonly(class_ids),
+                        None if gt_table is None else _readonly(gt_table), code_type, flag_bit)
+
+    # The rule set's and truth table's share is made once per run when none of them can change.
+    fixed = all(t is None or not t.flags.writeable for t in tables)
     labels, confusion, ignored, flagged = run_lut_planes(
-                                       tuple(_readonly(c.reshape(n_pixels)) for c in codes), _readonly(luts),
-                                       _readonly(valid.reshape(n_pixels)), _readonly(box_class),
-                                       _readonly(class_ids), None if gt is None else _readonly(gt.reshape(n_pixels)),
-                                       _thread_count(n_threads),
-                                       None if gt_codes is None else _readonly(gt_codes.reshape(n_pixels)),
-                                       None if gt_table is None else _readonly(gt_table),
-                                       flag_bit)
+        tuple(_readonly(c.reshape(n_pixels)) for c in codes),
+        _LUT_PREPS.get(tables, (code_type, flag_bit), prep) if fixed else prep(),
+        _readonly(valid.reshape(n_pixels)), _readonly(class_ids),
+        None if gt is None else _readonly(gt.reshape(n_pixels)), _thread_count(n_threads),
+        None if gt_codes is None else _readonly(gt_codes.reshape(n_pixels)), flag_bit)
     return ClassifyResult(labels=labels.reshape(height, width), confusion=confusion, overlap=None,
                           ignored=ignored, flagged=flagged)
 

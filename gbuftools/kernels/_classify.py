@@ -367,28 +367,17 @@ def lut_planes_kernel(
         flag_parts[t, 0] += flagged
 
 
-def run_lut_planes(
-    codes: tuple[NDArray[np.uint16], ...],
-    luts: NDArray[np.uint64],
-    valid: NDArray[np.bool_],
-    box_class: NDArray[np.int32],
-    class_ids: NDArray[np.uint16],
-    gt: NDArray[np.int32] | None,
-    n_chunks: int,
-    gt_codes: NDArray[np.uint8] | None = None,
-    gt_table: NDArray[np.int32] | None = None,
-    flag_bit: int | None = None,
-) -> tuple[NDArray[np.uint16], NDArray[np.int64] | None, int | None, int | None]:
-    """Run :func:`lut_planes_kernel`; return flat labels, the summed matrix, the ignored count
-    and, with ``flag_bit``, the count of pixels whose codes carry that bit in some channel."""
+LutPrep = tuple[Any, ...]
+
+
+def lut_prep(luts: NDArray[Any], box_class: NDArray[np.int32], class_ids: NDArray[np.uint16],
+             gt_table: NDArray[np.int32] | None, gt_code_type: np.dtype[Any] | None,
+             flag_bit: int | None) -> LutPrep:
+    """What :func:`lut_planes_kernel` takes besides the frame's arrays, from the rule set's tables
+    and the truth table alone: the same for every frame of a run, so callers may keep it."""
     n_classes = class_ids.shape[0]
-    score = gt is not None or gt_codes is not None
-    labels = np.empty(valid.shape[0], np.uint16)
-    conf_parts = _confusion_parts(n_classes, n_chunks, score)
-    if gt is None:
-        gt = _readonly_empty(np.int32)
-    if gt_codes is None or gt_table is None:
-        gt_codes, gt_cells = _readonly_empty(np.uint8), _readonly_empty(np.int32)
+    if gt_table is None:
+        gt_cells = _readonly_empty(np.int32)
     else:
         gt_cells = _readonly(np.where(gt_table >= 0, gt_table * np.int32(n_classes),
                                       np.int32(n_classes * n_classes)).astype(np.int32))
@@ -400,15 +389,40 @@ def run_lut_planes(
     if luts.dtype == np.uint8:
         first = _first_class(box_class)
         word_labels = _readonly(class_ids[first])
-        if gt_codes.dtype == np.uint8 and gt_cells.shape[0]:
+        if gt_code_type == np.uint8 and gt_cells.shape[0]:
             # For 16-bit truth codes the pairs would be 16.7 M cells: the kernel adds the two.
             word_cells = _word_cells(gt_cells[:256].tobytes(), first.tobytes())
         first = _readonly(first)
     else:
         first, word_labels = _readonly_empty(np.int32), _readonly_empty(np.uint16)
+    return luts, full, _with_no_box(box_class), first, word_labels, gt_cells, word_cells, flag_word
+
+
+def run_lut_planes(
+    codes: tuple[NDArray[np.uint16], ...],
+    prep: LutPrep,
+    valid: NDArray[np.bool_],
+    class_ids: NDArray[np.uint16],
+    gt: NDArray[np.int32] | None,
+    n_chunks: int,
+    gt_codes: NDArray[np.uint8] | None = None,
+    flag_bit: int | None = None,
+) -> tuple[NDArray[np.uint16], NDArray[np.int64] | None, int | None, int | None]:
+    """Run :func:`lut_planes_kernel` with :func:`lut_prep`'s tables; return flat labels, the
+    summed matrix, the ignored count and, with ``flag_bit``, the count of pixels whose codes
+    carry that bit in some channel."""
+    n_classes = class_ids.shape[0]
+    score = gt is not None or gt_codes is not None
+    labels = np.empty(valid.shape[0], np.uint16)
+    conf_parts = _confusion_parts(n_classes, n_chunks, score)
+    if gt is None:
+        gt = _readonly_empty(np.int32)
+    if gt_codes is None:
+        gt_codes = _readonly_empty(np.uint8)
+    luts, full, box_class, first, word_labels, gt_cells, word_cells, flag_word = prep
     flag_parts = np.zeros((n_chunks, 1), np.int64)
     with threads(n_chunks):
-        lut_planes_kernel(codes, luts, full, valid, _with_no_box(box_class), first, word_labels, class_ids, gt,
+        lut_planes_kernel(codes, luts, full, valid, box_class, first, word_labels, class_ids, gt,
                           gt_codes, gt_cells, word_cells, labels, conf_parts, flag_word, flag_parts, n_chunks, score)
     flagged = None if flag_bit is None else int(flag_parts.sum())
     if not score:

@@ -186,6 +186,14 @@ def test_lut_over_separate_planes_matches_the_oracle(data: st.DataObject, n_chan
                                          class_ids, None, gt_codes=gt_codes, gt_table=gt_table, n_threads=threads)
     assert np.array_equal(narrow.labels, labels) and np.array_equal(narrow.confusion, want)
     assert narrow.ignored == by_code.ignored
+    # Read-only tables take the path that keeps lut_prep's share per rule set: the same results, twice.
+    kept = [a.copy() for a in (kernels.narrow_luts(luts, n_boxes), box_class, class_ids, gt_table)]
+    for a in kept:
+        a.flags.writeable = False
+    for _ in range(2):
+        again = kernels.classify_planes_lut(tuple(codes), kept[0], valid, kept[1], kept[2], None, gt_codes=gt_codes,
+                                            gt_table=kept[3], n_threads=threads)
+        assert np.array_equal(again.labels, labels) and np.array_equal(again.confusion, want)
     # 16-bit truth codes (a half-float stencil's bits) with narrow words: each pixel's cell from two loads.
     wide_table = rng.integers(-1, n_classes + 1, 65536).astype(np.int32)
     wide_codes = rng.integers(0, 65536, (h, w)).astype(np.uint16)
@@ -194,6 +202,28 @@ def test_lut_over_separate_planes_matches_the_oracle(data: st.DataObject, n_chan
     _, want = classify_confusion_lut_reference(codes.astype(np.int64), values, lo, hi, box_class, class_ids,
                                                wide_table[wide_codes], valid)
     assert np.array_equal(wide.labels, labels) and np.array_equal(wide.confusion, want)
+
+
+def test_lut_tables_changed_between_calls_are_used_as_changed() -> None:
+    # Writable tables may change between frames, so nothing made from them is kept.
+    codes = (np.arange(4, dtype=np.uint8).reshape(2, 2),)
+    # uint8 words and 8-bit truth codes: labels and histogram cells come from per-word tables
+    # made from class_ids and gt_table ahead of the pass.
+    luts = kernels.narrow_luts(kernels.build_luts(np.zeros((1, 1), np.float32), np.full((1, 1), 1.5, np.float32),
+                                                  [np.arange(kernels.LUT_SIZE, dtype=np.float32)]), 1)
+    assert luts.dtype == np.uint8
+    box_class, class_ids, valid = np.array([1], np.int32), np.array([0, 5], np.uint16), np.ones((2, 2), bool)
+    gt_codes, gt_table = np.zeros((2, 2), np.uint8), np.zeros(256, np.int32)
+
+    def run() -> tuple[list[list[int]], list[list[int]]]:
+        got = kernels.classify_planes_lut(codes, luts, valid, box_class, class_ids, None, gt_codes=gt_codes,
+                                          gt_table=gt_table)
+        return got.labels.tolist(), got.confusion.tolist()
+
+    assert run() == ([[5, 5], [0, 0]], [[2, 2], [0, 0]])
+    class_ids[1] = 9
+    gt_table[0] = 1
+    assert run() == ([[9, 9], [0, 0]], [[0, 0], [2, 2]])
 
 
 def test_coded_truth_is_checked() -> None:

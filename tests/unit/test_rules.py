@@ -105,6 +105,15 @@ def test_compile_fills_unbounded_sides_with_infinity() -> None:
     assert c.class_ids.tolist() == [0, 1, 2, 3]
 
 
+def test_compiled_arrays_are_made_once_per_rule_set_and_read_only() -> None:
+    r = load_rules(EXAMPLES / "sample_scene.toml")
+    c = r.compile()
+    assert r.compile() is c
+    assert not any(a.flags.writeable for a in (c.lo, c.hi, c.box_class, c.class_ids))
+    other = load_rules(EXAMPLES / "sample_scene.toml")
+    assert other.compile() is not c and np.array_equal(other.compile().lo, c.lo)
+
+
 def test_compile_box_class_follows_class_order_not_ids() -> None:
     r = rules({"name": "b", "id": 7, "boxes": [{"roughness": [0, 0.2]}, {"roughness": [0.8, 1]}]},
               {"name": "a", "id": 3, "boxes": [{"metallic": [0.5, 1]}]})

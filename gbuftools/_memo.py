@@ -1,0 +1,28 @@
+"""A memo of values derived from long-lived objects, keyed by those objects' identities."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+
+class ByIdentity:
+    """Values derived from long-lived objects that do not change (a profile's channel specs, a
+    rule set, the cached read-only code tables), keyed by those objects' identities and some
+    plain values, so a frame finds them without rebuilding or hashing the objects. An entry
+    holds its objects, so an id is never reused under it."""
+
+    def __init__(self, size: int) -> None:
+        self._size = size
+        self._entries: dict[tuple[Any, ...], tuple[tuple[object, ...], Any]] = {}
+
+    def get(self, objects: tuple[object, ...], values: tuple[Any, ...], make: Callable[[], Any]) -> Any:
+        key = (*map(id, objects), *values)
+        hit = self._entries.get(key)
+        if hit is not None and all(a is b for a, b in zip(hit[0], objects, strict=True)):
+            return hit[1]
+        value = make()
+        if len(self._entries) >= self._size:
+            self._entries.clear()
+        self._entries[key] = (objects, value)
+        return value
