@@ -240,13 +240,13 @@ def _count_flags(codes: AnyArray, flags: AnyArray, valid: AnyArray) -> tuple[int
 
 
 def _decode_by_table(spec: ChannelSpec, raw: RawTarget, camera: Mapping[str, float],
-                     where: str = "", source: str = "") -> Coded | None:
+                     where: str = "") -> Coded | None:
     """The channel as its stored codes and code table, or None when the chain cannot use one.
 
     Nothing is gathered or checked here: the float array is made when something reads
     it, and whoever reads the codes checks them against the table's flags (Coded.verify,
     or the table kernel in its classification pass). A marked code then takes the array
-    path, whose error, naming ``where`` and ``source``, is the one raised."""
+    path, whose error, naming ``where`` and the file and channel, is the one raised."""
     plan = _table_plan(spec, raw, camera)
     if plan is None:
         return None
@@ -265,7 +265,7 @@ def _decode_by_table(spec: ChannelSpec, raw: RawTarget, camera: Mapping[str, flo
     def fail(valid: AnyArray) -> None:
         # The flags are a superset: a NaN the chain passes through is marked, though the
         # array path only objects to it on valid pixels. The array path decides.
-        _check_range(spec.name, _run_chain(spec, raw, camera, where), valid, where, source)
+        _check_range(spec.name, _run_chain(spec, raw, camera, where), valid, where, f"{raw.path} {spec.source}")
 
     return Coded(codes, table, _gather, CHANNELS[spec.name].dtype, flags, _count_flags, fail)
 
@@ -659,7 +659,7 @@ def decode(profile: Profile, targets: Mapping[str, RawTarget], *, camera: Mappin
             absent[name] = why
             continue
         where = f"frame {frame_id}: channel {name}"
-        as_codes = _decode_by_table(spec, raw, camera, where, f"{raw.path} {spec.source}")
+        as_codes = _decode_by_table(spec, raw, camera, where)
         if as_codes is not None:
             coded[name] = as_codes
         elif not keeps and name in profile.valid_finite and name not in profile.valid_nonzero \
@@ -694,10 +694,10 @@ def decode(profile: Profile, targets: Mapping[str, RawTarget], *, camera: Mappin
     for name in marked:
         coded[name].verify(valid)
     for name in [*out, *deferred]:
-        spec = profile.channels[name]
-        where, source = f"frame {frame_id}: channel {name}", f"{targets[spec.target].path} {spec.source}"
         if name in in_range:
             continue
+        spec = profile.channels[name]
+        where, source = f"frame {frame_id}: channel {name}", f"{targets[spec.target].path} {spec.source}"
         if name not in ranges:
             _check_range(name, out[name], valid, where, source)
         elif not CHANNELS[name].is_integer and ranges[name][0] <= ranges[name][1]:
@@ -720,11 +720,21 @@ def decode(profile: Profile, targets: Mapping[str, RawTarget], *, camera: Mappin
         world_axes=profile.world_axes, depth_units=profile.depth_units, size=size,
         sources={t: str(r.path) for t, r in targets.items()}, camera=camera,
         options=dict(profile.selected),
-        approximate=tuple(n for n in [*out, *coded, *deferred] if profile.recovery(n)[0] == "approximate"),
+        approximate=tuple(n for n in [*out, *coded, *deferred] if n in _approximate(profile)),
         names={k: MappingProxyType(v) for k, v in id_names.items()}, unnamed=unnamed, absent=absent,
         side_files=tuple(dict.fromkeys(side_files)),
     )
     return Frame(frame_id, out, valid, meta, coded, deferred)
+
+
+_APPROXIMATE = ByIdentity(64)
+
+
+def _approximate(profile: Profile) -> frozenset[str]:
+    """The channels a profile recovers only approximately; Profile.recovery also words the
+    reason for each, which a frame does not need."""
+    return _APPROXIMATE.get((profile,), (), lambda: frozenset(
+        n for n in (*profile.channels, *profile.derived) if profile.recovery(n)[0] == "approximate"))
 
 
 def run_checks(profile: Profile, frame: Frame) -> list[str]:

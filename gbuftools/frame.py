@@ -140,6 +140,10 @@ class _Channels(Mapping[str, AnyArray]):
         return f"<channels {', '.join(self)}>"
 
 
+# Codes each code type holds; np.iinfo would build its answer on every frame's every channel.
+_CODES = {np.dtype(np.uint8): 256, np.dtype(np.uint16): 65536}
+
+
 def _frozen(name: str, arr: AnyArray, size: tuple[int, int], frame_id: str) -> AnyArray:
     """A read-only view of a channel's array, checked against its canonical dtype and shape:
     the frame cannot be changed through its own arrays, and the caller's array keeps its flags."""
@@ -179,10 +183,11 @@ class Frame:
             if name in self.channels or spec.components != 1 or c.dtype != spec.dtype:
                 raise ValueError(f"frame {self.id}: coded channel {name!r} must be a scalar {spec.dtype} "
                                  "channel given once")
-            if c.codes.shape != (h, w) or c.codes.dtype not in (np.uint8, np.uint16):
+            n_codes = _CODES.get(c.codes.dtype)
+            if c.codes.shape != (h, w) or n_codes is None:
                 raise ValueError(f"frame {self.id}: codes of {name!r} must be uint8/uint16 of shape "
                                  f"{(h, w)}, found {c.codes.dtype} of shape {c.codes.shape}")
-            if c.table.ndim != 1 or c.table.shape[0] < np.iinfo(c.codes.dtype).max + 1:
+            if c.table.ndim != 1 or c.table.shape[0] < n_codes:
                 raise ValueError(f"frame {self.id}: the code table of {name!r} must list every "
                                  f"{c.codes.dtype} code, found shape {c.table.shape}")
         for name in self.deferred:
