@@ -117,6 +117,9 @@ _register()
 
 def main() -> None:
     """Entry point of the ``gbuf`` console script."""
+    # This process runs only gbuftools' kernels, which need no BLAS: numba need not import
+    # SciPy to look for one (kernels/_config.py). Spawned workers inherit the setting.
+    os.environ.setdefault("GBUFTOOLS_NUMBA_BLAS", "0")
     cli(prog_name="gbuf")
 
 

@@ -8,6 +8,7 @@ single edit here (or a CI check on this file) governs all of them.
 from __future__ import annotations
 
 import os
+import sys
 from typing import Final
 
 # OpenMP threads wait passively (sleep at once) between parallel kernels. A frame's kernels
@@ -18,6 +19,29 @@ from typing import Final
 # libgomp reads the variable when numba first loads it, on the first parallel kernel call,
 # which is always after this module is imported. A value the user set is kept.
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+
+def _without_blas_probe() -> None:
+    """Load numba's array implementations with SciPy's BLAS hidden, when asked to
+    (``GBUFTOOLS_NUMBA_BLAS=0``, which the ``gbuf`` command sets for itself and the workers it
+    starts). numba probes for it when the first kernel loads, by importing scipy.linalg: about
+    0.3 s of every command's start-up here (benchmarks/bench_startup.py), for kernels that use no
+    BLAS. numba then takes its plain loops where it would call BLAS (np.cov, np.corrcoef), and
+    np.dot and np.linalg still find SciPy when compiled. A library user's process keeps
+    numba's default unless it sets the variable."""
+    key = "scipy.linalg.cython_blas"
+    if os.environ.get("GBUFTOOLS_NUMBA_BLAS") != "0" or "numba.np.arraymath" in sys.modules \
+            or key in sys.modules:
+        return
+    sys.modules[key] = None  # type: ignore[assignment]  # an import of it raises ImportError
+    try:
+        import numba.np.arraymath  # noqa: F401
+    finally:
+        if sys.modules.get(key, 0) is None:
+            del sys.modules[key]
+
+
+_without_blas_probe()
 
 # fastmath stays off: the box tests rely on IEEE comparisons, where NaN fails
 # every ``>=`` and ``<=``; fastmath's "no NaNs" assumption would let a NaN pixel
