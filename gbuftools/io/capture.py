@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import re
+import stat
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -183,6 +184,32 @@ def _read_camera_json(path: Path) -> dict[str, object]:
     return out
 
 
+# Parsed camera files by path, with the (inode, size, mtime) they were read at: every frame of a
+# run looks up the capture's camera.json, and one stat costs less than a read and a parse.
+_CAMERA_FILES: dict[str, tuple[tuple[int, int, int], dict[str, object]]] = {}
+
+
+def _camera_file(path: Path) -> dict[str, object] | None:
+    """The parameters in a camera file, or None when there is no such file; the dict is the one
+    kept, which callers only read."""
+    try:
+        st = path.stat()
+    except OSError:
+        return None
+    if not stat.S_ISREG(st.st_mode):
+        return None
+    stamp = (st.st_ino, st.st_size, st.st_mtime_ns)
+    key = str(path)
+    hit = _CAMERA_FILES.get(key)
+    if hit is not None and hit[0] == stamp:
+        return hit[1]
+    found = _read_camera_json(path)
+    if len(_CAMERA_FILES) >= 256:
+        _CAMERA_FILES.clear()
+    _CAMERA_FILES[key] = (stamp, found)
+    return found
+
+
 def camera_for(capture: Path, frame: FrameFiles, overrides: dict[str, float] | None = None,
                *, required: Iterable[str] = ()) -> tuple[dict[str, float], list[str]]:
     """Camera parameters for a frame and the files they came from.
@@ -200,8 +227,8 @@ def camera_for(capture: Path, frame: FrameFiles, overrides: dict[str, float] | N
         candidates.append(frame.folder / "camera.json")
     candidates.append(capture / f"{frame.frame_id}_camera.json")
     for path in candidates:
-        if path.is_file():
-            found = _read_camera_json(path)
+        found = _camera_file(path)
+        if found is not None:
             values.update(found)
             origin.update(dict.fromkeys(found, str(path)))
             used.append(str(path))

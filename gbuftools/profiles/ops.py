@@ -467,8 +467,10 @@ def _reversed_z_keep(x: AnyArray, p: Mapping[str, Any], valid: AnyArray) -> tupl
     return float(near / np.float32(hi)), float(near / np.float32(lo))
 
 
+@functools.lru_cache(maxsize=64)
 def _overflowing_divisor(near: np.float32) -> float:
-    """The largest float32 d >= 0 for which near / d, in float32, is not finite."""
+    """The largest float32 d >= 0 for which near / d, in float32, is not finite (a search
+    of float32 steps, made once per near plane rather than once per frame)."""
     with np.errstate(divide="ignore", over="ignore"):
         d = near / np.finfo(np.float32).max
         while d > 0 and np.isfinite(near / d):

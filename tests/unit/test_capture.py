@@ -8,6 +8,7 @@ files stand in, because ``find_frames`` never opens a file.
 from __future__ import annotations
 
 import json
+import os
 from collections.abc import Callable
 from pathlib import Path
 
@@ -220,6 +221,27 @@ def test_camera_precedence_in_the_folder_layout(unreal: Profile, tmp_path: Path)
     camera2, used2 = camera_for(tmp_path, f2, required=("near",))
     assert camera2 == {"near": 1.0, "a": 1.0, "b": 1.0, "c": 1.0, "fov_deg": 90.0}
     assert used2 == [str(tmp_path / "camera.json")]
+
+
+def test_a_camera_file_changed_during_a_run_is_read_again(unreal: Profile, tmp_path: Path) -> None:
+    # Camera files are kept parsed between frames while their inode, size and mtime stay put.
+    flat_frame(tmp_path, "f1")
+    (f1,) = frames_of(unreal, tmp_path)
+    camera = tmp_path / "camera.json"
+    write_json(camera, {"near": 1.0})
+    assert camera_for(tmp_path, f1)[0] == {"near": 1.0}
+    write_json(camera, {"near": 2.0})  # same size: only the mtime tells
+    os.utime(camera, ns=(camera.stat().st_atime_ns, camera.stat().st_mtime_ns + 1_000_000))
+    assert camera_for(tmp_path, f1)[0] == {"near": 2.0}
+    write_json(camera, {"near": 30.0, "far": 9.0})
+    got, used = camera_for(tmp_path, f1)
+    assert got == {"near": 30.0, "far": 9.0} and used == [str(camera)]
+    got["near"] = -1.0  # the caller's copy, not the one kept
+    assert camera_for(tmp_path, f1)[0]["near"] == 30.0
+    camera.unlink()
+    assert camera_for(tmp_path, f1) == ({}, [])
+    camera.mkdir()  # a folder of that name is no camera file
+    assert camera_for(tmp_path, f1) == ({}, [])
 
 
 def test_camera_precedence_in_the_flat_layout(unreal: Profile, tmp_path: Path) -> None:
