@@ -715,12 +715,13 @@ def decode(profile: Profile, targets: Mapping[str, RawTarget], *, camera: Mappin
         out[name] = np.ascontiguousarray(value.astype(CHANNELS[name].dtype, copy=False))
         _check_range(name, out[name], valid, f"frame {frame_id}: channel {name}",
                      f"{d.derive} of {', '.join(d.inputs)}")
+    approximate = _approximate(profile)
     meta = FrameMeta(
         frame_id=frame_id, profile_id=profile.id, profile_digest=profile.digest, engine=profile.engine,
         world_axes=profile.world_axes, depth_units=profile.depth_units, size=size,
         sources={t: str(r.path) for t, r in targets.items()}, camera=camera,
         options=dict(profile.selected),
-        approximate=tuple(n for n in [*out, *coded, *deferred] if n in _approximate(profile)),
+        approximate=tuple(n for n in [*out, *coded, *deferred] if n in approximate),
         names={k: MappingProxyType(v) for k, v in id_names.items()}, unnamed=unnamed, absent=absent,
         side_files=tuple(dict.fromkeys(side_files)),
     )

@@ -296,12 +296,22 @@ def _check_coded_gt(gt: Any, codes: Any, table: Any, shape: tuple[int, int],
     codes = _codes_arg(codes)
     _check_shape("gt_codes", codes, shape, "(H, W) of the frame")
     table = _check_array("gt_table", table, np.int32, 1, "(codes,)")
-    if table.shape[0] < np.iinfo(codes.dtype).max + 1:
+    if table.shape[0] < _n_codes(codes.dtype):
         raise ValueError(f"gt_table: needs an entry for every {codes.dtype} code, found {table.shape[0]}")
     lo, hi = int(table.min()), int(table.max())
     if lo < -1 or hi > n_classes - 1:
         raise ValueError(f"gt_table: expected class indices in -1..{n_classes - 1}, found {lo}..{hi}")
     return codes, table
+
+
+# Codes each unsigned code type holds; np.iinfo builds its answer anew on every call, and the
+# checks below run on every kernel call.
+_N_CODES = {np.dtype(np.uint8): 256, np.dtype(np.uint16): 65536, np.dtype(np.uint32): 2**32}
+
+
+def _n_codes(dtype: Any) -> int:
+    n = _N_CODES.get(dtype)
+    return int(np.iinfo(dtype).max) + 1 if n is None else n
 
 
 def _thread_count(n_threads: Any) -> int:
@@ -410,7 +420,7 @@ def flag_counts(codes: tuple[NDArray[Any], ...], flags: tuple[NDArray[np.uint8],
         return []
     codes = tuple(_codes_arg(c) for c in codes)
     for c, (f, cd) in enumerate(zip(flags, codes, strict=True)):
-        if f.dtype != np.uint8 or f.ndim != 1 or f.shape[0] < np.iinfo(cd.dtype).max + 1:
+        if f.dtype != np.uint8 or f.ndim != 1 or f.shape[0] < _n_codes(cd.dtype):
             raise TypeError(f"flags[{c}]: expected uint8 with an entry per {cd.dtype} code, found "
                             f"{f.dtype} {f.shape}")
         if cd.shape != valid.shape:
@@ -462,7 +472,7 @@ def and_keep(valid: NDArray[np.bool_], codes: NDArray[Any], keep: NDArray[np.boo
     codes = _codes_arg(codes)
     if valid.dtype != np.bool_ or not valid.flags.c_contiguous or valid.shape != codes.shape:
         raise TypeError(f"valid: expected C-contiguous bool of shape {codes.shape}")
-    n_codes = np.iinfo(codes.dtype).max + 1
+    n_codes = _n_codes(codes.dtype)
     if packed is None:
         if keep is None:
             raise TypeError("and_keep: pass keep (and marks), or packed")
@@ -483,7 +493,7 @@ def gather_int(table: NDArray[np.int32], codes: NDArray[Any], *, n_threads: int 
     from gbuftools.kernels._gather import gather_int as kernel
 
     codes = _codes_arg(codes)
-    if table.dtype not in (np.int32, np.int8) or table.ndim != 1 or table.shape[0] < np.iinfo(codes.dtype).max + 1:
+    if table.dtype not in (np.int32, np.int8) or table.ndim != 1 or table.shape[0] < _n_codes(codes.dtype):
         raise TypeError(f"table: expected int32 or int8 with an entry per {codes.dtype} code, found {table.dtype} "
                         f"{table.shape}")
     out = np.empty(codes.size, table.dtype)
@@ -514,7 +524,7 @@ def gather_codes(table: NDArray[Any], codes: NDArray[Any], *,
     if codes.dtype not in (np.uint8, np.uint16) or not codes.flags.c_contiguous:
         raise TypeError(f"codes: expected C-contiguous uint8 or uint16, found {codes.dtype}; "
                         "view half floats as uint16")
-    if table.shape[0] < np.iinfo(codes.dtype).max + 1:
+    if table.shape[0] < _n_codes(codes.dtype):
         raise ValueError(f"table: needs {np.iinfo(codes.dtype).max + 1} entries for {codes.dtype} codes, "
                          f"found {table.shape[0]}")
     flat = codes.reshape(-1)
@@ -608,7 +618,7 @@ def gather_normalize3(tables: list[NDArray[np.float32]], codes: list[NDArray[Any
                         f"{[(str(c.dtype), c.shape) for c in codes]}")
     for i, t in enumerate(tables):
         _check_array(f"tables[{i}]", t, np.float32, 1, "(codes,)")
-        if t.shape[0] < np.iinfo(kind).max + 1:
+        if t.shape[0] < _n_codes(kind):
             raise ValueError(f"tables[{i}]: needs {np.iinfo(kind).max + 1} entries for {kind} codes, "
                              f"found {t.shape[0]}")
     if isinstance(sample_step, (bool, np.bool_)) or operator.index(sample_step) < 0:
@@ -723,7 +733,8 @@ def unorm_codes(x: NDArray[np.float32], bits: int, *, dtype: type = np.uint32,
 
     if not 1 <= bits <= 12:
         raise ValueError(f"bits: the float32 code kernel handles 1-12 bits, found {bits}")
-    if np.dtype(dtype) not in (np.uint32, np.uint16, np.uint8) or 2**bits > np.iinfo(dtype).max + 1:
+    n_codes = _N_CODES.get(dtype if isinstance(dtype, np.dtype) else np.dtype(dtype))
+    if n_codes is None or 2**bits > n_codes:
         raise ValueError(f"dtype: {np.dtype(dtype)} cannot hold {bits}-bit codes")
     flat = _flat_f32("x", x)
     out = np.empty(flat.shape[0], dtype)
