@@ -58,7 +58,7 @@ _BACKEND_PACKAGES = {"s3": "s3fs", "s3a": "s3fs", "gs": "gcsfs", "gcs": "gcsfs",
                      "http": "aiohttp", "https": "aiohttp"}
 
 _UPLOAD_MARK = ".gbuf-upload"
-_STALE_UPLOAD = re.compile(rf"^\..+\.[0-9a-f]{{8}}{re.escape(_UPLOAD_MARK)}(?:\.[^./]*)?$")
+_STALE_UPLOAD = re.compile(rf"^\..+\.[0-9a-f]{{8}}{re.escape(_UPLOAD_MARK)}(?:\.[^./]*)?\Z")
 _CHUNK = 1 << 20
 _FETCH_THREADS = 8
 
