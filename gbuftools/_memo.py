@@ -26,3 +26,9 @@ class ByIdentity:
             self._entries.clear()
         self._entries[key] = (objects, value)
         return value
+
+
+def unchanging(array: Any) -> bool:
+    """Whether an array may be taken never to change, as a key or source of a memo: read-only
+    and owning its memory. A read-only view still shows what is written through its base."""
+    return not array.flags.writeable and array.base is None

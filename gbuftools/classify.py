@@ -7,7 +7,7 @@ from fnmatch import fnmatchcase
 
 import numpy as np
 
-from gbuftools._memo import ByIdentity
+from gbuftools._memo import ByIdentity, unchanging
 from gbuftools._typing import AnyArray, IndexArray, LabelArray
 from gbuftools.channels import split_component
 from gbuftools.errors import CaptureError, RulesError
@@ -90,14 +90,14 @@ def coded_truth(frame: Frame, rules: RuleSet) -> CodedTruth | None:
     if gt is None or gt.channel not in frame.coded:
         return None
     coded = frame.coded[gt.channel]
-    if gt.names or coded.table.flags.writeable:
+    if gt.names or not unchanging(coded.table):
         # Names map through this frame's manifest; a table someone may change is not one to remember.
         keys, mapped = _truth_pairs(frame, rules)
         table = _lookup(coded.table, keys, mapped, 0)
     else:
         frame.require(gt.channel)
         table = _TRUTH_TABLES.get((rules, coded.table), (),
-                                  lambda: _frozen(_lookup(coded.table, *_truth_pairs(frame, rules), 0)))
+                                  lambda: _frozen(_lookup(coded.table, *_truth_pairs(frame, rules), 0).copy()))
     coded.verify(frame.valid)
     return CodedTruth(coded.codes, table)
 
@@ -251,7 +251,9 @@ def _code_inputs(frame: Frame, rules: RuleSet, refs: tuple[str, ...], lo: AnyArr
             v[:t.shape[0]] = np.where(t == np.uint32(0xFFFFFFFF), np.nan, t) if t.dtype.kind == "u" else t
             values.append(v)
         if len(_LUT_CACHE) >= _LUT_CACHE_SIZE:
-            _LUT_CACHE.pop(next(iter(_LUT_CACHE)))
+            # Emptied, not trimmed by its oldest key: threads evicting at once (a Dask worker's)
+            # would pop the same key, or iterate while another inserts.
+            _LUT_CACHE.clear()
         luts = build_luts(lo, hi, values)
         flag_bit = None
         if any(c.flags is not None for c in coded) and lo.shape[0] < MAX_LUT_BOXES:
@@ -311,7 +313,7 @@ def classify(frame: Frame, rules: RuleSet, *, truth: IndexArray | CodedTruth | N
             def scored() -> IndexArray:
                 return np.ascontiguousarray(ignore_in_eval(table, rules), np.int32)
 
-            truth = CodedTruth(truth.codes, scored() if table.flags.writeable else
+            truth = CodedTruth(truth.codes, scored() if not unchanging(table) else
                                _SCORED_TABLES.get((table, rules), (), lambda: _frozen(scored().copy())))
         else:
             truth = np.ascontiguousarray(ignore_in_eval(truth, rules), dtype=np.int32)

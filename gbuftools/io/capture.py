@@ -6,6 +6,7 @@ import json
 import math
 import re
 import stat
+import time
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -187,6 +188,9 @@ def _read_camera_json(path: Path) -> dict[str, object]:
 # Parsed camera files by path, with the (inode, size, mtime) they were read at: every frame of a
 # run looks up the capture's camera.json, and one stat costs less than a read and a parse.
 _CAMERA_FILES: dict[str, tuple[tuple[int, int, int], dict[str, object]]] = {}
+# A file changed again within its file system's timestamp granularity of the read keeps its
+# mtime (and maybe its size): such a fresh file is read every time until it is older than this.
+_SETTLED_NS = 2_000_000_000
 
 
 def _camera_file(path: Path) -> dict[str, object] | None:
@@ -194,8 +198,10 @@ def _camera_file(path: Path) -> dict[str, object] | None:
     kept, which callers only read."""
     try:
         st = path.stat()
-    except OSError:
+    except (FileNotFoundError, NotADirectoryError):
         return None
+    except OSError as err:
+        raise CaptureError(f"{path}: cannot read camera parameters: {err}") from err
     if not stat.S_ISREG(st.st_mode):
         return None
     stamp = (st.st_ino, st.st_size, st.st_mtime_ns)
@@ -204,9 +210,10 @@ def _camera_file(path: Path) -> dict[str, object] | None:
     if hit is not None and hit[0] == stamp:
         return hit[1]
     found = _read_camera_json(path)
-    if len(_CAMERA_FILES) >= 256:
-        _CAMERA_FILES.clear()
-    _CAMERA_FILES[key] = (stamp, found)
+    if time.time_ns() - st.st_mtime_ns > _SETTLED_NS:
+        if len(_CAMERA_FILES) >= 256:
+            _CAMERA_FILES.clear()
+        _CAMERA_FILES[key] = (stamp, found)
     return found
 
 

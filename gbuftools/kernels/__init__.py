@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from gbuftools._memo import ByIdentity
+from gbuftools._memo import ByIdentity, unchanging
 from gbuftools.kernels._classify import LutPrep, default_thread_count, lut_prep, run_classify, run_lut_planes
 from gbuftools.kernels._classify import threads as _threads_ctx
 
@@ -333,7 +333,7 @@ def _thread_count(n_threads: Any) -> int:
 LUT_SIZE = 65536
 MAX_LUT_BOXES = 64
 # lut_prep's tables per rule set, truth table, truth code type and flag bit.
-_LUT_PREPS = ByIdentity(64)
+_LUT_PREPS = ByIdentity(8)
 _LUT_WORDS = (np.dtype(np.uint8), np.dtype(np.uint16), np.dtype(np.uint32), np.dtype(np.uint64))
 
 
@@ -700,8 +700,9 @@ def classify_planes_lut(
         return lut_prep(_readonly(luts), _readonly(box_class), _readonly(class_ids),
                         None if gt_table is None else _readonly(gt_table), code_type, flag_bit)
 
-    # The rule set's and truth table's share is made once per run when none of them can change.
-    fixed = all(t is None or not t.flags.writeable for t in tables)
+    # The rule set's and truth table's share is kept for the next frame when every table is
+    # read-only and owns its memory (gbuftools' own cached tables are), taken then as never changing.
+    fixed = all(t is None or unchanging(t) for t in tables)
     labels, confusion, ignored, flagged = run_lut_planes(
         tuple(_readonly(c.reshape(n_pixels)) for c in codes),
         _LUT_PREPS.get(tables, (code_type, flag_bit), prep) if fixed else prep(),

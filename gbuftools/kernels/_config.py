@@ -22,23 +22,31 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 
 def _without_blas_probe() -> None:
-    """Load numba's array implementations with SciPy's BLAS hidden, when asked to
+    """Load numba's array implementations without its probe for SciPy's BLAS, when asked to
     (``GBUFTOOLS_NUMBA_BLAS=0``, which the ``gbuf`` command sets for itself and the workers it
     starts). numba probes for it when the first kernel loads, by importing scipy.linalg: about
-    0.3 s of every command's start-up here (benchmarks/bench_startup.py), for kernels that use no
-    BLAS. numba then takes its plain loops where it would call BLAS (np.cov, np.corrcoef), and
-    np.dot and np.linalg still find SciPy when compiled. A library user's process keeps
-    numba's default unless it sets the variable."""
-    key = "scipy.linalg.cython_blas"
+    0.3 s of every command's start-up here (benchmarks/bench_startup.py), for kernels that use
+    no BLAS. numba then takes plain loops where it would call BLAS inside np.correlate and
+    np.convolve; np.dot and np.linalg still find SciPy when compiled. A library user's process
+    keeps numba's default unless it sets the variable."""
     if os.environ.get("GBUFTOOLS_NUMBA_BLAS") != "0" or "numba.np.arraymath" in sys.modules \
-            or key in sys.modules:
-        return
-    sys.modules[key] = None  # type: ignore[assignment]  # an import of it raises ImportError
+            or "scipy.linalg.cython_blas" in sys.modules:
+        return  # asked not to, too late, or nothing to save
+    import numba.np.linalg as linalg
+
+    def no_blas() -> None:
+        raise ImportError("gbuftools: BLAS probe skipped (GBUFTOOLS_NUMBA_BLAS=0)")
+
+    # numba.np.arraymath binds ensure_blas by name on import and probes then; the real one is
+    # put back on both modules, so later compilations find SciPy. Nothing else in the process
+    # sees a change, unlike hiding SciPy's module from other threads' imports.
+    real = linalg.ensure_blas
+    linalg.ensure_blas = no_blas
     try:
-        import numba.np.arraymath  # noqa: F401
+        import numba.np.arraymath as arraymath
     finally:
-        if sys.modules.get(key, 0) is None:
-            del sys.modules[key]
+        linalg.ensure_blas = real
+    arraymath.ensure_blas = real
 
 
 _without_blas_probe()

@@ -224,6 +224,47 @@ def test_lut_tables_changed_between_calls_are_used_as_changed() -> None:
     class_ids[1] = 9
     gt_table[0] = 1
     assert run() == ([[9, 9], [0, 0]], [[0, 0], [2, 2]])
+    # Nor from read-only views of them, which show what is written through the arrays they view.
+    base_ids, base_table = class_ids, gt_table
+    luts, box_class, class_ids, gt_table = (a.view() for a in (luts, box_class, class_ids, gt_table))
+    for a in (luts, box_class, class_ids, gt_table):
+        a.flags.writeable = False
+    assert run() == ([[9, 9], [0, 0]], [[0, 0], [2, 2]])
+    base_ids[1], base_table[0] = 4, 0
+    assert run() == ([[4, 4], [0, 0]], [[2, 2], [0, 0]])
+
+
+def test_kept_lut_tables_are_kept_per_truth_code_type_and_flag_bit() -> None:
+    # The same read-only tables with 8- and 16-bit truth codes, and with and without a flag bit:
+    # each combination gets the per-word tables it needs, in any order.
+    rng = np.random.default_rng(5)
+    codes = (rng.integers(0, 256, (6, 7)).astype(np.uint8),)
+    codes[0][0, :2] = 3
+    values = [np.arange(kernels.LUT_SIZE, dtype=np.float32)]
+    luts = kernels.build_luts(np.array([[0], [100]], np.float32), np.array([[99.5], [255]], np.float32), values)
+    # Code 3 is marked in the tables (the bit above both boxes), as decode marks codes to check.
+    luts[0, 3] |= np.uint64(1 << 2)
+    tables = [kernels.narrow_luts(luts, 3), np.array([1, 2], np.int32), np.array([0, 7, 9], np.uint16),
+              rng.integers(-1, 3, 65536).astype(np.int32)]
+    for t in tables:
+        t.flags.writeable = False
+    valid = rng.random((6, 7)) < 0.9
+    valid[0, :2] = True
+    narrow = rng.integers(0, 256, (6, 7)).astype(np.uint8)
+    runs = [(narrow, None), (narrow.astype(np.uint16) * 257, None), (narrow, 2), (narrow.astype(np.uint16) * 257, 2)]
+    want = {}
+    for gt_codes, flag_bit in runs:
+        # Writable copies are never kept: the reference for each combination.
+        fresh = [t.copy() for t in tables]
+        got = kernels.classify_planes_lut(codes, fresh[0], valid, fresh[1], fresh[2], None, gt_codes=gt_codes,
+                                          gt_table=fresh[3], flag_bit=flag_bit)
+        want[(gt_codes.dtype.str, flag_bit)] = (got.labels.tolist(), got.confusion.tolist(), got.flagged)
+    assert len({str(v[1]) for v in want.values()}) == 2  # the code type changes the truth of some pixels
+    assert [v[2] for v in want.values()] == [None, None, 2, 2]  # the marked code's two valid pixels
+    for gt_codes, flag_bit in [*runs, *runs[::-1]]:
+        got = kernels.classify_planes_lut(codes, tables[0], valid, tables[1], tables[2], None, gt_codes=gt_codes,
+                                          gt_table=tables[3], flag_bit=flag_bit)
+        assert (got.labels.tolist(), got.confusion.tolist(), got.flagged) == want[(gt_codes.dtype.str, flag_bit)]
 
 
 def test_coded_truth_is_checked() -> None:

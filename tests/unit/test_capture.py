@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -224,20 +225,32 @@ def test_camera_precedence_in_the_folder_layout(unreal: Profile, tmp_path: Path)
 
 
 def test_a_camera_file_changed_during_a_run_is_read_again(unreal: Profile, tmp_path: Path) -> None:
-    # Camera files are kept parsed between frames while their inode, size and mtime stay put.
+    # Camera files are kept parsed between frames while their inode, size and mtime stay put,
+    # once they are a few seconds old (a newer one could change again within its mtime's tick).
     flat_frame(tmp_path, "f1")
     (f1,) = frames_of(unreal, tmp_path)
     camera = tmp_path / "camera.json"
-    write_json(camera, {"near": 1.0})
+    past = time.time_ns() - 3_600 * 10**9
+
+    def write(data: dict[str, float], mtime_ns: int) -> None:
+        write_json(camera, data)
+        os.utime(camera, ns=(mtime_ns, mtime_ns))
+
+    write({"near": 1.0}, past)
     assert camera_for(tmp_path, f1)[0] == {"near": 1.0}
-    write_json(camera, {"near": 2.0})  # same size: only the mtime tells
-    os.utime(camera, ns=(camera.stat().st_atime_ns, camera.stat().st_mtime_ns + 1_000_000))
+    write({"near": 2.0}, past + 10**9)  # same size: only the mtime tells
     assert camera_for(tmp_path, f1)[0] == {"near": 2.0}
-    write_json(camera, {"near": 30.0, "far": 9.0})
+    write({"near": 30.0, "far": 9.0}, past + 2 * 10**9)
     got, used = camera_for(tmp_path, f1)
     assert got == {"near": 30.0, "far": 9.0} and used == [str(camera)]
     got["near"] = -1.0  # the caller's copy, not the one kept
     assert camera_for(tmp_path, f1)[0]["near"] == 30.0
+    # A fresh file is read again even when nothing in its stamp moved.
+    now = time.time_ns()
+    write({"near": 4.0}, now)
+    assert camera_for(tmp_path, f1)[0] == {"near": 4.0}
+    write({"near": 5.0}, now)
+    assert camera_for(tmp_path, f1)[0] == {"near": 5.0}
     camera.unlink()
     assert camera_for(tmp_path, f1) == ({}, [])
     camera.mkdir()  # a folder of that name is no camera file

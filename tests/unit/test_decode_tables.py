@@ -314,3 +314,40 @@ def test_an_infinity_in_a_code_table_is_out_of_range_and_nan_is_a_refusal() -> N
     assert decode_module._within_range(np.array([np.nan, 0.0, 1.0], np.float32), "base_color")
     assert not decode_module._within_range(np.array([-np.inf, 0.5], np.float32), "base_color")
     assert not decode_module._within_range(np.array([0.5, 1.01], np.float32), "base_color")
+
+
+def test_kept_truth_tables_follow_the_rule_set_and_its_ignored_classes() -> None:
+    # A coded truth channel's class table and its ignore_in_eval form are kept per rule set and
+    # code table: rule sets that map the same stencil differently, or skip a class, each get
+    # theirs, in any order, scored as the per-pixel truth arrays of a float frame score.
+    import tomllib
+
+    from gbuftools.classify import coded_truth
+    from gbuftools.frame import Frame
+    from gbuftools.rules import parse_rules
+
+    path = ROOT / "examples" / "rules" / "sample_scene.toml"
+    doc = tomllib.loads(path.read_text(encoding="utf-8"))
+    moved = {**doc, "ground_truth": {"channel": "stencil", "classes": {"foliage": [3], "metal": [1, 2, 4]}}}
+    skipped = {**doc, "classes": [{**c, "ignore_in_eval": c["name"] == "metal"} for c in doc["classes"]]}
+    variants = [parse_rules(d, name) for d, name in ((doc, "as shipped"), (moved, "moved"), (skipped, "skipped"))]
+    capture = open_capture(ROOT / "sample_dumps" / "unreal-gbuffer", "unreal-gbuffer",
+                           channels=[*variants[0].channels, "stencil"])
+    frame = capture.read(capture.frames[0])
+    stencil = np.asarray(frame.channels["stencil"]).astype(np.int64)
+    floats = Frame(frame.id, {n: frame.channels[n] for n in frame.channels}, frame.valid, frame.meta)
+    for rules in (*variants, variants[0], variants[2], variants[1]):
+        index = {c.name: i + 1 for i, c in enumerate(rules.classes)}
+        want = np.zeros(stencil.shape, np.int32)
+        for name, values in rules.ground_truth.values:
+            want[np.isin(stencil, values)] = index[name]
+        truth = coded_truth(frame, rules)
+        assert truth is not None and np.array_equal(truth.indices(), want), rules.path
+        by_codes = classify(frame, rules, truth=truth)[1]
+        by_pixels = classify(floats, rules, truth=want)[1]
+        assert np.array_equal(by_codes.counts, by_pixels.counts), rules.path
+        assert by_codes.ignored == by_pixels.ignored, rules.path
+    # One truth for two rule sets that map alike but skip differently: each applies its own skips.
+    shared = coded_truth(frame, variants[0])
+    assert classify(frame, variants[0], truth=shared)[1].ignored == 0
+    assert classify(frame, variants[2], truth=shared)[1].ignored == int((stencil == 3).sum()) > 0
