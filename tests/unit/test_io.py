@@ -12,8 +12,10 @@ import os
 import shutil
 import struct
 import sys
+import tempfile
 import threading
 import zlib
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -510,15 +512,51 @@ def test_missing_channel_lists_the_channels_present() -> None:
     assert "the file has: A, B, G, R" in msg
 
 
-def test_unreadable_file_is_reported(tmp_path: Path) -> None:
-    if os.geteuid() == 0:
-        pytest.skip("running as root: a file without read permission is still readable")
-    path = tmp_path / "GBufferB.png"
-    shutil.copyfile(FRAME / "GBufferB.png", path)
-    path.chmod(0)
+def _as_unprivileged(fn: Callable[[], str]) -> str:
+    """``fn()`` in a forked child that has given up root for nobody's ids (root reads a file
+    without read permission all the same), or in this process when it is not root. The child
+    runs code already imported here, so it needs no access to the interpreter's files."""
+    if os.geteuid() != 0:
+        return fn()
+    read_end, write_end = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # pragma: no cover - the child reports through the pipe
+        try:
+            os.close(read_end)
+            os.setgroups([])
+            os.setgid(65534)
+            os.setuid(65534)
+            try:
+                text = fn()
+            except BaseException as err:
+                text = f"raised {type(err).__name__}: {err}"
+            os.write(write_end, text.encode("utf-8", "replace"))
+        finally:
+            os._exit(0)
+    os.close(write_end)
+    with os.fdopen(read_end, "rb") as pipe:
+        text = pipe.read().decode("utf-8")
+    os.waitpid(pid, 0)
+    return text
+
+
+@pytest.mark.parametrize("name", ["GBufferB.png", "GBufferA.exr"])
+def test_unreadable_file_is_reported(name: str) -> None:
+    # In a folder anyone may enter, a file nobody but its owner may read: the error is the file's.
+    folder = Path(tempfile.mkdtemp(prefix="gbuf-unreadable-"))
     try:
-        with pytest.raises(CaptureError) as err:
-            read_target(path, ("R",))
-        assert str(path) in str(err.value) and "permission denied" in str(err.value)
+        folder.chmod(0o755)
+        path = folder / name
+        shutil.copyfile(FRAME / name, path)
+        path.chmod(0)
+
+        def read() -> str:
+            try:
+                read_raw(path)
+            except CaptureError as err:
+                return f"CaptureError: {err}"
+            return "read"
+
+        assert _as_unprivileged(read) == f"CaptureError: {path}: permission denied"
     finally:
-        path.chmod(0o644)
+        shutil.rmtree(folder)
