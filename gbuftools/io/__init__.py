@@ -118,12 +118,16 @@ def read_image_file(path: Path) -> ImageFile:
 
 def _unreadable(path: Path) -> str | None:
     """Why a path cannot be read as an image file (no file, empty, not readable), or None."""
-    if not path.is_file():
-        return _not_a_file(path)
     try:
-        size = path.stat().st_size
-    except OSError as err:
-        return f"{path}: cannot read: {err.strerror or err}"
+        st = path.stat()
+    except PermissionError:
+        # Path.is_file() raises this one rather than answer: a folder on the way is closed.
+        return f"{path}: permission denied (a folder on its path cannot be entered)"
+    except OSError:
+        return _not_a_file(path)
+    if not stat.S_ISREG(st.st_mode):
+        return _not_a_file(path)
+    size = st.st_size
     if size == 0:
         return f"{path}: file is empty (0 bytes)"
     if not _readable(path):

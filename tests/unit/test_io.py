@@ -540,15 +540,18 @@ def _as_unprivileged(fn: Callable[[], str]) -> str:
     return text
 
 
+@pytest.mark.parametrize("closed", [False, True], ids=["file", "folder"])
 @pytest.mark.parametrize("name", ["GBufferB.png", "GBufferA.exr"])
-def test_unreadable_file_is_reported(name: str) -> None:
-    # In a folder anyone may enter, a file nobody but its owner may read: the error is the file's.
-    folder = Path(tempfile.mkdtemp(prefix="gbuf-unreadable-"))
+def test_unreadable_file_is_reported(name: str, closed: bool) -> None:
+    # A file only its owner may read, or a readable one in a folder only its owner may enter.
+    top = Path(tempfile.mkdtemp(prefix="gbuf-unreadable-"))
     try:
-        folder.chmod(0o755)
+        top.chmod(0o755)
+        folder = top / "closed" if closed else top
+        folder.mkdir(exist_ok=True)
         path = folder / name
         shutil.copyfile(FRAME / name, path)
-        path.chmod(0)
+        (folder if closed else path).chmod(0o700 if closed else 0)
 
         def read() -> str:
             try:
@@ -557,6 +560,7 @@ def test_unreadable_file_is_reported(name: str) -> None:
                 return f"CaptureError: {err}"
             return "read"
 
-        assert _as_unprivileged(read) == f"CaptureError: {path}: permission denied"
+        why = " (a folder on its path cannot be entered)" if closed else ""
+        assert _as_unprivileged(read) == f"CaptureError: {path}: permission denied{why}"
     finally:
-        shutil.rmtree(folder)
+        shutil.rmtree(top)
