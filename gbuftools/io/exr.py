@@ -40,16 +40,60 @@ def _global_pool(threads: int) -> None:
 
 def _threads_for(path: Path) -> int:
     """Threads pay off for compressed files only: an uncompressed file is one block per
-    scanline, and threads made such reads 3-4x slower here (0.1 ms header read to tell)."""
+    scanline, and threads made such reads 3-4x slower here. The first part's compression is
+    read off the header's first bytes; OpenEXR's own header read, about 0.1 ms a file here,
+    is the fallback when it is not there."""
     threads = io_threads()
     if threads == 1:
         return 1
     _global_pool(threads)
+    code = header_compression(path)
+    if code is not None:
+        return 1 if code == _NO_COMPRESSION else threads
     try:
         header = OpenEXR.File(str(path), header_only=True).parts[0].header
     except Exception:  # the full read below reports a damaged file with its reason
         return 1
     return 1 if str(header.get("compression", "")).endswith("NO_COMPRESSION") else threads
+
+
+_NO_COMPRESSION = 0
+# Where a header's compression attribute is looked for: it comes early, as OpenEXR writes
+# attributes in name order ("channels", then "compression"), unless long ones sort before it.
+_HEADER_BYTES = 4096
+
+
+def header_compression(path: Path) -> int | None:
+    """The compression code of an EXR file's first part (0 none, 3 ZIP, ... as OpenEXR numbers
+    them), or None when the file's first bytes do not show it.
+
+    The OpenEXR file layout: the magic number, a 4-byte version and flags, then the header's
+    attributes, each a NUL-terminated name and type name, a little-endian int32 size and the
+    value, until an empty name. A compression attribute holds one byte."""
+    try:
+        with path.open("rb") as fh:
+            data = fh.read(_HEADER_BYTES)
+    except OSError:
+        return None
+    if data[:4] != EXR_MAGIC:
+        return None
+    at = 8
+    while True:
+        end = data.find(b"\0", at)
+        if end <= at:  # the end of the header, or of the bytes read
+            return None
+        name = data[at:end]
+        kind_end = data.find(b"\0", end + 1)
+        if kind_end < 0 or kind_end + 5 > len(data):
+            return None
+        size = int.from_bytes(data[kind_end + 1:kind_end + 5], "little", signed=True)
+        value = kind_end + 5
+        if name == b"compression":
+            ok = data[end + 1:kind_end] == b"compression" and size == 1 and value < len(data)
+            return data[value] if ok else None
+        if size < 0:
+            return None
+        at = value + size
 
 
 class _ByThread:

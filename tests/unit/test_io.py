@@ -22,6 +22,8 @@ from pathlib import Path
 import numpy as np
 import OpenEXR
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from gbuftools.errors import CaptureError, ChannelMissingError, OutputError
 from gbuftools.io import (
@@ -33,6 +35,7 @@ from gbuftools.io import (
     write_exr,
     write_image,
 )
+from gbuftools.io.exr import _threads_for, header_compression, io_threads
 from gbuftools.profiles.ops import OPS
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -564,3 +567,68 @@ def test_unreadable_file_is_reported(name: str, closed: bool) -> None:
         assert _as_unprivileged(read) == f"CaptureError: {path}: permission denied{why}"
     finally:
         shutil.rmtree(top)
+
+
+COMPRESSIONS = sorted((c for c in dir(OpenEXR) if c.endswith("_COMPRESSION")), key=lambda c: int(getattr(OpenEXR, c)))
+
+
+def _exr_with(path: Path, compression: str, *, tiled: bool = False, attributes: dict[str, str] | None = None,
+              parts: int = 1) -> Path:
+    header = {"compression": getattr(OpenEXR, compression),
+              "type": OpenEXR.tiledimage if tiled else OpenEXR.scanlineimage, **(attributes or {})}
+    if tiled:
+        tiles = OpenEXR.TileDescription()
+        tiles.xSize, tiles.ySize = 4, 4
+        header["tiles"] = tiles
+    pixels = {"R": np.zeros((6, 7), np.float16)}
+    if parts == 1:
+        OpenEXR.File(header, pixels).write(str(path))
+    else:
+        OpenEXR.File([OpenEXR.Part({**header, "name": f"part{i}"}, pixels) for i in range(parts)]).write(str(path))
+    return path
+
+
+def _compression_of(path: Path) -> int:
+    return int(OpenEXR.File(str(path), header_only=True).parts[0].header["compression"])
+
+
+@pytest.mark.parametrize("compression", COMPRESSIONS)
+@pytest.mark.parametrize("layout", ["scanline", "tiled", "two parts"])
+def test_the_compression_read_off_the_header_is_openexrs(tmp_path: Path, compression: str, layout: str) -> None:
+    # The thread count of every read is chosen from it: a wrong code would read an uncompressed
+    # file with threads (several times slower) or a compressed one without.
+    path = _exr_with(tmp_path / "x.exr", compression, tiled=layout == "tiled", parts=2 if layout == "two parts" else 1)
+    assert header_compression(path) == _compression_of(path) == int(getattr(OpenEXR, compression))
+    assert _threads_for(path) == (1 if compression == "NO_COMPRESSION" else io_threads())
+
+
+def test_a_header_that_hides_its_compression_falls_back_on_openexr(tmp_path: Path) -> None:
+    # Attributes sorting before "compression" long enough to push it past the bytes looked at.
+    long = _exr_with(tmp_path / "long.exr", "NO_COMPRESSION", attributes={"aaa": "x" * 10_000})
+    assert header_compression(long) is None and _threads_for(long) == 1
+    for data in (b"", b"\x76\x2f\x31\x01", b"\x76\x2f\x31\x01\x02\x00\x00\x00compression\x00compression\x00",
+                 b"not an exr file at all"):
+        (tmp_path / "bad.exr").write_bytes(data)
+        assert header_compression(tmp_path / "bad.exr") is None
+
+
+@settings(max_examples=40, deadline=None)
+@given(compression=st.sampled_from(COMPRESSIONS),
+       attributes=st.dictionaries(st.text(st.characters(min_codepoint=33, max_codepoint=126), min_size=1, max_size=12),
+                                  st.text(max_size=300), max_size=6),
+       cut=st.integers(0, 600))
+def test_the_header_compression_is_openexrs_or_nothing(tmp_path_factory: pytest.TempPathFactory, compression: str,
+                                                       attributes: dict[str, str], cut: int) -> None:
+    # Any string attributes, sorting before or after "compression", and the file cut anywhere
+    # in its first bytes: the answer is OpenEXR's, or None (OpenEXR is asked then), never another.
+    attributes = {k: v for k, v in attributes.items() if k not in ("compression", "type", "channels", "name")}
+    path = tmp_path_factory.mktemp("hdr") / "x.exr"
+    try:
+        _exr_with(path, compression, attributes=attributes)
+    except Exception:  # an attribute the binding will not write (a reserved name)
+        return
+    want = _compression_of(path)
+    assert header_compression(path) in (want, None)
+    data = path.read_bytes()
+    path.write_bytes(data[:cut])
+    assert header_compression(path) in (want, None)
