@@ -41,8 +41,8 @@ def _global_pool(threads: int) -> None:
 def _threads_for(path: Path) -> int:
     """Threads pay off for compressed files only: an uncompressed file is one block per
     scanline, and threads made such reads 3-4x slower here. The first part's compression is
-    read off the header's first bytes; OpenEXR's own header read, about 0.1 ms a file here,
-    is the fallback when it is not there."""
+    read off the header's first bytes; OpenEXR's own header-only open, which opens and parses
+    the whole header, is the fallback when it is not there."""
     threads = io_threads()
     if threads == 1:
         return 1
