@@ -140,7 +140,11 @@ def test_twenty_kills_at_random_moments_lose_nothing(capture: Path, reference: d
         assert kills + finished < 40, f"seed {seed}: too many runs finished before their kill"
         before = _identity(out / MANIFEST)
         jobs = rng.choice(["1", "1", "1", "2"])
-        proc = start(segment_args(capture, out, *mode, "--jobs", jobs), tmp_path / "stderr")
+        # A log per run: a worker that a SIGKILLed parent was still spawning reports its lost
+        # parent (multiprocessing's own EOFError, before any gbuftools code runs) after the kill,
+        # and through a shared log that text would land in the next run's.
+        log = tmp_path / f"stderr-{kills + finished}"
+        proc = start(segment_args(capture, out, *mode, "--jobs", jobs), log)
         # Random moments of the run proper: from the run's first manifest write (before its
         # staging folder, journal and kernels) to its last frames and compaction.
         wait_for(lambda old=before: _identity(out / MANIFEST) not in (None, old), proc)  # type: ignore[misc]
@@ -148,7 +152,7 @@ def test_twenty_kills_at_random_moments_lose_nothing(capture: Path, reference: d
         sig = rng.choice([signal.SIGKILL, signal.SIGKILL, signal.SIGTERM, signal.SIGINT])
         code = kill(proc, sig) if proc.poll() is None else proc.returncode
         manifest = json.loads((out / MANIFEST).read_text()) if (out / MANIFEST).exists() else {}
-        err = (tmp_path / "stderr").read_text()
+        err = log.read_text()
         if manifest.get("complete"):
             # The run was over (outputs complete) before the signal; a signal while the
             # interpreter exits is outside the run and not checked here.
