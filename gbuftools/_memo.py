@@ -5,6 +5,8 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
+import numpy as np
+
 
 class ByIdentity:
     """Values derived from long-lived objects that do not change (a profile's channel specs, a
@@ -26,6 +28,24 @@ class ByIdentity:
             self._entries.clear()
         self._entries[key] = (objects, value)
         return value
+
+    def get_if_unchanging(self, objects: tuple[object, ...], values: tuple[Any, ...], make: Callable[[], Any]) -> Any:
+        """:meth:`get` when every array among ``objects`` is :func:`unchanging`, the array it keeps
+        read-only and its own; else ``make()`` afresh, as a value made from an array someone may
+        still change is not one to remember."""
+        if not all(unchanging(o) for o in objects if isinstance(o, np.ndarray)):
+            return make()
+        return self.get(objects, values, lambda: frozen(make()))
+
+
+def frozen(value: Any) -> Any:
+    """``value`` made read-only when it is an array, copied first when it is a view (whose
+    base could still be written)."""
+    if isinstance(value, np.ndarray):
+        if value.base is not None:
+            value = value.copy()
+        value.flags.writeable = False
+    return value
 
 
 def unchanging(array: Any) -> bool:

@@ -7,7 +7,7 @@ from fnmatch import fnmatchcase
 
 import numpy as np
 
-from gbuftools._memo import ByIdentity, unchanging
+from gbuftools._memo import ByIdentity, frozen
 from gbuftools._typing import AnyArray, IndexArray, LabelArray
 from gbuftools.channels import split_component
 from gbuftools.errors import CaptureError, RulesError
@@ -90,14 +90,12 @@ def coded_truth(frame: Frame, rules: RuleSet) -> CodedTruth | None:
     if gt is None or gt.channel not in frame.coded:
         return None
     coded = frame.coded[gt.channel]
-    if gt.names or not unchanging(coded.table):
-        # Names map through this frame's manifest; a table someone may change is not one to remember.
-        keys, mapped = _truth_pairs(frame, rules)
-        table = _lookup(coded.table, keys, mapped, 0)
-    else:
-        frame.require(gt.channel)
-        table = _TRUTH_TABLES.get((rules, coded.table), (),
-                                  lambda: _frozen(_lookup(coded.table, *_truth_pairs(frame, rules), 0).copy()))
+
+    def make() -> IndexArray:
+        return _lookup(coded.table, *_truth_pairs(frame, rules), 0)
+
+    # Names map through this frame's manifest, so their table is this frame's alone.
+    table = make() if gt.names else _TRUTH_TABLES.get_if_unchanging((rules, coded.table), (), make)
     coded.verify(frame.valid)
     return CodedTruth(coded.codes, table)
 
@@ -106,11 +104,6 @@ def coded_truth(frame: Frame, rules: RuleSet) -> CodedTruth | None:
 _TRUTH_TABLES = ByIdentity(64)
 # A truth table with ignore_in_eval applied, per table and rule set.
 _SCORED_TABLES = ByIdentity(64)
-
-
-def _frozen(a: AnyArray) -> AnyArray:
-    a.flags.writeable = False
-    return a
 
 
 def _truth_pairs(frame: Frame, rules: RuleSet) -> tuple[AnyArray, IndexArray]:
@@ -265,7 +258,7 @@ def _code_inputs(frame: Frame, rules: RuleSet, refs: tuple[str, ...], lo: AnyArr
                     marked = np.zeros(LUT_SIZE, bool)
                     marked[:c.flags.shape[0]] = c.flags != 0
                     luts[i] |= marked.astype(np.uint64) << np.uint64(flag_bit)
-        hit = _LUT_CACHE[key] = (tables, _frozen(narrow_luts(luts, lo.shape[0] + (flag_bit is not None))), flag_bit)
+        hit = _LUT_CACHE[key] = (tables, frozen(narrow_luts(luts, lo.shape[0] + (flag_bit is not None))), flag_bit)
     codes = tuple(c.codes for c in coded)
     if len({c.dtype for c in codes}) > 1:
         codes = tuple(c.astype(np.uint16) for c in codes)
@@ -313,8 +306,7 @@ def classify(frame: Frame, rules: RuleSet, *, truth: IndexArray | CodedTruth | N
             def scored() -> IndexArray:
                 return np.ascontiguousarray(ignore_in_eval(table, rules), np.int32)
 
-            truth = CodedTruth(truth.codes, scored() if not unchanging(table) else
-                               _SCORED_TABLES.get((table, rules), (), lambda: _frozen(scored().copy())))
+            truth = CodedTruth(truth.codes, _SCORED_TABLES.get_if_unchanging((table, rules), (), scored))
         else:
             truth = np.ascontiguousarray(ignore_in_eval(truth, rules), dtype=np.int32)
     from_codes = _code_inputs(frame, rules, compiled.refs, compiled.lo, compiled.hi)

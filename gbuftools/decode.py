@@ -469,9 +469,7 @@ def _keep_table(table: AnyArray, flags: AnyArray | None, finite: bool, code_type
                 keep = np.asarray(table != 0, bool)
         return pack_keep(keep, flags, np.iinfo(code_type).max + 1)
 
-    if table.flags.writeable or (flags is not None and flags.flags.writeable):
-        return make()  # a table someone may still change is not one to remember
-    return _KEEP_TABLES.get((table, flags), (finite,), make)
+    return _KEEP_TABLES.get_if_unchanging((table, flags), (finite,), make)
 
 
 def _valid_mask(profile: Profile, channels: Mapping[str, AnyArray], coded: Mapping[str, Coded],

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from gbuftools._memo import ByIdentity
+from gbuftools._memo import ByIdentity, frozen
 from gbuftools._toml import Table, read_toml
 from gbuftools._typing import AnyArray
 from gbuftools.channels import CHANNELS, split_component, suggest
@@ -140,9 +140,8 @@ class RuleSet:
                 hi[b, refs.index(ref)] = bhi
         box_class = np.array([k for k, _ in boxes], dtype=np.int32)
         class_ids = np.array([0, *(c.id for c in self.classes)], dtype=np.uint16)
-        for a in (lo, hi, box_class, class_ids):
-            a.flags.writeable = False
-        return CompiledRules(refs=refs, lo=lo, hi=hi, box_class=box_class, class_ids=class_ids)
+        return CompiledRules(refs=refs, lo=frozen(lo), hi=frozen(hi), box_class=frozen(box_class),
+                             class_ids=frozen(class_ids))
 
     def to_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {

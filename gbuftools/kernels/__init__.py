@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from gbuftools._memo import ByIdentity, unchanging
+from gbuftools._memo import ByIdentity
 from gbuftools.kernels._classify import LutPrep, default_thread_count, lut_prep, run_classify, run_lut_planes
 from gbuftools.kernels._classify import threads as _threads_ctx
 
@@ -702,10 +702,9 @@ def classify_planes_lut(
 
     # The rule set's and truth table's share is kept for the next frame when every table is
     # read-only and owns its memory (gbuftools' own cached tables are), taken then as never changing.
-    fixed = all(t is None or unchanging(t) for t in tables)
     labels, confusion, ignored, flagged = run_lut_planes(
         tuple(_readonly(c.reshape(n_pixels)) for c in codes),
-        _LUT_PREPS.get(tables, (code_type, flag_bit), prep) if fixed else prep(),
+        _LUT_PREPS.get_if_unchanging(tables, (code_type, flag_bit), prep),
         _readonly(valid.reshape(n_pixels)), _readonly(class_ids),
         None if gt is None else _readonly(gt.reshape(n_pixels)), _thread_count(n_threads),
         None if gt_codes is None else _readonly(gt_codes.reshape(n_pixels)), flag_bit)
