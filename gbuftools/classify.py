@@ -11,7 +11,7 @@ from gbuftools._memo import ByIdentity, frozen
 from gbuftools._typing import AnyArray, IndexArray, LabelArray
 from gbuftools.channels import split_component
 from gbuftools.errors import CaptureError, RulesError
-from gbuftools.frame import Coded, Frame
+from gbuftools.frame import Coded, Frame, ValidTests
 from gbuftools.metrics import Confusion
 from gbuftools.rules import GroundTruth, RuleSet
 
@@ -96,7 +96,7 @@ def coded_truth(frame: Frame, rules: RuleSet) -> CodedTruth | None:
 
     # Names map through this frame's manifest, so their table is this frame's alone.
     table = make() if gt.names else _TRUTH_TABLES.get_if_unchanging((rules, coded.table), (), make)
-    coded.verify(frame.valid)
+    coded.verify(lambda: frame.valid)
     return CodedTruth(coded.codes, table)
 
 
@@ -216,12 +216,28 @@ _LUT_CACHE: dict[tuple[object, ...], tuple[tuple[AnyArray, ...], AnyArray, int |
 _LUT_CACHE_SIZE = 32
 
 
+@dataclass(frozen=True, slots=True)
+class _CodeInputs:
+    """What the table kernel reads for a frame: one code array per channel the boxes read
+    (then one per coded validity test, when ``tests`` are run in the pass), their tables,
+    the table bit that marks codes to check (None when nothing is marked), the coded
+    channels of the boxes, and the validity tests the pass runs (None: it reads
+    ``frame.valid``)."""
+
+    codes: tuple[AnyArray, ...]
+    luts: AnyArray
+    flag_bit: int | None
+    coded: list[Coded]
+    tests: ValidTests | None
+
+
 def _code_inputs(frame: Frame, rules: RuleSet, refs: tuple[str, ...], lo: AnyArray,
-                 hi: AnyArray) -> tuple[tuple[AnyArray, ...], AnyArray, int | None, list[Coded]] | None:
-    """The stored codes of every channel the boxes read, their box tables, the table bit that
-    marks codes to check (None when no code of any is marked), and the coded channels; or
-    None when the float path must be used: a ref that is not a coded scalar channel, more
-    boxes than a table word holds, or overlap checking (which the table kernel does not do)."""
+                 hi: AnyArray) -> _CodeInputs | None:
+    """The table kernel's inputs, or None when the float path must be used: a ref that is
+    not a coded scalar channel, more boxes than a table word holds, or overlap checking
+    (which the table kernel does not do). A frame whose validity is not computed yet has
+    its tests run in the pass when their codes are of the boxes' code type and a table bit
+    is left above the boxes to mark what they must check."""
     from gbuftools.kernels import LUT_SIZE, MAX_LUT_BOXES, build_luts, narrow_luts
 
     if rules.on_overlap == "error" or not refs or lo.shape[0] > MAX_LUT_BOXES:
@@ -233,10 +249,19 @@ def _code_inputs(frame: Frame, rules: RuleSet, refs: tuple[str, ...], lo: AnyArr
         if comp is not None or c is None:
             return None
         coded.append(c)
+    codes = tuple(c.codes for c in coded)
+    if len({c.dtype for c in codes}) > 1:
+        codes = tuple(c.astype(np.uint16) for c in codes)
+    n_boxes = lo.shape[0]
+    tests = frame.pending_valid
+    if tests is not None and (n_boxes >= MAX_LUT_BOXES or any(c.dtype != codes[0].dtype for c, _ in tests.coded)):
+        tests = None
+    keeps = () if tests is None else tuple(k for _, k in tests.coded)
     tables = tuple(c.table for c in coded)
-    key = (rules.digest, refs, *(id(t) for t in tables))
+    with_plane = tests is not None and tests.plane is not None
+    key = (rules.digest, refs, *(id(t) for t in tables), *(id(k) for k in keeps), with_plane)
     hit = _LUT_CACHE.get(key)
-    if hit is None or any(a is not b for a, b in zip(hit[0], tables, strict=True)):
+    if hit is None or any(a is not b for a, b in zip(hit[0], (*tables, *keeps), strict=True)):
         values = []
         for t in tables:
             v = np.full(LUT_SIZE, np.nan, np.float32)
@@ -249,20 +274,31 @@ def _code_inputs(frame: Frame, rules: RuleSet, refs: tuple[str, ...], lo: AnyArr
             _LUT_CACHE.clear()
         luts = build_luts(lo, hi, values)
         flag_bit = None
-        if any(c.flags is not None for c in coded) and lo.shape[0] < MAX_LUT_BOXES:
+        marks = [c.flags != 0 if c.flags is not None else None for c in coded]
+        marks += [(k & 2) != 0 for k in keeps]
+        needs_bit = any(c.flags is not None for c in coded) or any(m.any() for m in marks[len(coded):]) or with_plane
+        if needs_bit and n_boxes < MAX_LUT_BOXES:
             # Codes the decoder must look at carry the bit above the boxes, so the kernel finds
             # them in its one pass; the full per-channel check runs only if one occurs.
-            flag_bit = lo.shape[0]
-            for i, c in enumerate(coded):
-                if c.flags is not None:
+            flag_bit = n_boxes
+        if keeps:
+            # A validity test is one more channel: all boxes for a code it keeps, none otherwise.
+            boxes = np.uint64((1 << n_boxes) - 1)
+            rows = np.zeros((len(keeps), LUT_SIZE), np.uint64)
+            for i, k in enumerate(keeps):
+                rows[i, :k.shape[0]] = np.where((k & 1) != 0, boxes, np.uint64(0))
+            luts = np.concatenate([luts, rows])
+        if flag_bit is not None:
+            for i, m in enumerate(marks):
+                if m is not None:
                     marked = np.zeros(LUT_SIZE, bool)
-                    marked[:c.flags.shape[0]] = c.flags != 0
+                    marked[:m.shape[0]] = m
                     luts[i] |= marked.astype(np.uint64) << np.uint64(flag_bit)
-        hit = _LUT_CACHE[key] = (tables, frozen(narrow_luts(luts, lo.shape[0] + (flag_bit is not None))), flag_bit)
-    codes = tuple(c.codes for c in coded)
-    if len({c.dtype for c in codes}) > 1:
-        codes = tuple(c.astype(np.uint16) for c in codes)
-    return codes, hit[1], hit[2], coded
+        hit = _LUT_CACHE[key] = ((*tables, *keeps), frozen(narrow_luts(luts, n_boxes + (flag_bit is not None))),
+                                 flag_bit)
+    if tests is not None:
+        codes = (*codes, *(c for c, _ in tests.coded))
+    return _CodeInputs(codes, hit[1], hit[2], coded, tests)
 
 
 def classify(frame: Frame, rules: RuleSet, *, truth: IndexArray | CodedTruth | None = None,
@@ -314,18 +350,24 @@ def classify(frame: Frame, rules: RuleSet, *, truth: IndexArray | CodedTruth | N
         # Straight from the stored codes through per-code box tables: the same labels as
         # comparing decoded floats (the tables hold those floats), at a cost that does
         # not grow with the box count.
+        from gbuftools.kernels import KeepPlane
+
         coded_gt = isinstance(truth, CodedTruth)
-        result = classify_planes_lut(from_codes[0], from_codes[1], frame.valid, compiled.box_class,
-                                     compiled.class_ids, None if coded_gt else truth,
+        tests = from_codes.tests
+        plane = None if tests is None or tests.plane is None else KeepPlane(*tests.plane)
+        result = classify_planes_lut(from_codes.codes, from_codes.luts, frame.valid if tests is None else None,
+                                     compiled.box_class, compiled.class_ids, None if coded_gt else truth,
                                      gt_codes=truth.codes if coded_gt else None,
-                                     gt_table=truth.table if coded_gt else None, flag_bit=from_codes[2],
-                                     n_threads=n_threads)
-        if result.flagged or (from_codes[2] is None and any(c.flags is not None for c in from_codes[3])):
-            # A marked code occurred (or, with 64 boxes, no bit was left to mark them): each
-            # channel's exact check, which raises the decoder's error if there is one (a NaN
-            # on a pixel that is not valid is allowed).
-            for c in from_codes[3]:
-                c.verify(frame.valid)
+                                     gt_table=truth.table if coded_gt else None, flag_bit=from_codes.flag_bit,
+                                     keep=plane, n_threads=n_threads)
+        if result.flagged or (from_codes.flag_bit is None and any(c.flags is not None for c in from_codes.coded)):
+            # A marked code occurred, or a validity value outside its checked bounds (or, with
+            # 64 boxes, no bit was left to mark them): validity is computed, which raises the
+            # decoder's error if there is one, then each channel's exact check (a NaN on a
+            # pixel that is not valid is allowed).
+            valid = frame.valid
+            for c in from_codes.coded:
+                c.verify(valid)
     else:
         if isinstance(truth, CodedTruth):
             truth = truth.indices()

@@ -15,7 +15,7 @@ from gbuftools._memo import ByIdentity
 from gbuftools._typing import AnyArray, BoolArray
 from gbuftools.channels import CHANNELS
 from gbuftools.errors import CaptureError, InvalidPixelsError, ProfileError
-from gbuftools.frame import Coded, Frame, FrameMeta
+from gbuftools.frame import Coded, Frame, FrameMeta, ValidTests
 from gbuftools.io import ImageFile, RawTarget, normalise_stored, pick_target, read_image_file
 from gbuftools.io.capture import FrameFiles
 from gbuftools.profiles.derive import DERIVES
@@ -233,7 +233,7 @@ def _gather(table: AnyArray, codes: AnyArray) -> AnyArray:
     return gather_codes(table, codes)[0]
 
 
-def _count_flags(codes: AnyArray, flags: AnyArray, valid: AnyArray) -> tuple[int, int]:
+def _count_flags(codes: AnyArray, flags: AnyArray, valid: AnyArray | None) -> tuple[int, int]:
     from gbuftools.kernels import flag_counts
 
     return flag_counts((codes,), (flags,), valid)[0]
@@ -542,6 +542,43 @@ def _keep_finite(spec: ChannelSpec, raw: RawTarget, camera: Mapping[str, float],
     return keep
 
 
+def _valid_tests(profile: Profile, coded: Mapping[str, Coded], keeps: Mapping[str, object],
+                 targets: Mapping[str, RawTarget], camera: Mapping[str, float],
+                 compute: Callable[[], BoolArray]) -> ValidTests | None:
+    """The tests of :func:`_valid_mask` as frame.ValidTests, when each is a coded channel's or
+    the one ``keeps`` channel's interval; None when one must run on a decoded array."""
+    found: list[tuple[AnyArray, AnyArray]] = []
+    for names, finite in ((profile.valid_finite, True), (profile.valid_nonzero, False)):
+        for name in names:
+            c = coded.get(name)
+            if c is not None:
+                found.append((c.codes, _keep_table(c.table, c.flags, finite, c.codes.dtype)))
+            elif name not in keeps:
+                return None
+    plane = None
+    for name in keeps:
+        spec = profile.channels[name]
+        plane = _keep_plane(name, spec, targets[spec.target], camera)
+        if plane is None:
+            return None
+    return ValidTests(tuple(found), plane, compute)
+
+
+def _keep_plane(name: str, spec: ChannelSpec, raw: RawTarget,
+                camera: Mapping[str, float]) -> tuple[AnyArray, float, float, float, float] | None:
+    """The stored float32 plane and ``(lo, hi, fine_lo, fine_hi)`` of a ``keeps`` channel's
+    test (frame.ValidTests.plane), when its op states them and every value it can keep
+    fits the channel's range (so no range check can fail inside the fine bounds); else None."""
+    op = OPS[spec.ops[0].op]
+    source = _source(spec, raw)
+    if op.keep_bounds is None or source.dtype != np.float32 or CHANNELS[name].is_integer:
+        return None
+    b = op.keep_bounds(spec.ops[0].resolve(dict(camera)))
+    if _bounds_problem(name, b.out_lo, b.out_hi) is not None:
+        return None
+    return np.ascontiguousarray(source), b.lo, b.hi, b.fine_lo, b.fine_hi
+
+
 def _check_range(name: str, arr: AnyArray, valid: BoolArray, where: str, source: str) -> None:
     canon = CHANNELS[name]
     if canon.is_integer:
@@ -587,17 +624,24 @@ def _check_range(name: str, arr: AnyArray, valid: BoolArray, where: str, source:
 
 
 def _check_bounds(name: str, lo: float, hi: float, where: str, source: str) -> None:
+    problem = _bounds_problem(name, lo, hi)
+    if problem is not None:
+        raise InvalidPixelsError(f"{where}: {problem} (from {source})")
+
+
+def _bounds_problem(name: str, lo: float, hi: float) -> str | None:
+    """Why valid values from ``lo`` to ``hi`` do not fit the channel's canonical range, or None.
+    Values inside a range that fits also fit."""
     canon = CHANNELS[name]
     if name == "depth" and lo <= 0:
-        raise InvalidPixelsError(f"{where}: depth must be > 0 on valid pixels, found minimum {lo} "
-                                 f"(from {source})")
+        return f"depth must be > 0 on valid pixels, found minimum {lo}"
     if lo < canon.lo - RANGE_TOLERANCE or hi > canon.hi + RANGE_TOLERANCE:
-        raise InvalidPixelsError(f"{where}: values must lie in [{canon.lo}, {canon.hi}], found "
-                                 f"[{lo:.6g}, {hi:.6g}] (from {source})")
+        return f"values must lie in [{canon.lo}, {canon.hi}], found [{lo:.6g}, {hi:.6g}]"
+    return None
 
 
 def decode(profile: Profile, targets: Mapping[str, RawTarget], *, camera: Mapping[str, float] | None = None,
-           channels: Iterable[str] | None = None, frame_id: str = "frame") -> Frame:
+           channels: Iterable[str] | None = None, frame_id: str = "frame", defer_valid: bool = False) -> Frame:
     """Decode raw targets into a Frame.
 
     Parameters
@@ -613,6 +657,11 @@ def decode(profile: Profile, targets: Mapping[str, RawTarget], *, camera: Mappin
         channels that define ``valid`` are always decoded too.
     frame_id
         Named in error messages and stored in the Frame.
+    defer_valid
+        Leave ``valid`` to be computed when first read, where its tests allow another pass
+        to run them (``Frame.pending_valid``): :func:`gbuftools.classify.classify` then
+        runs them in its table kernel's pass. The errors a bad value of a channel that
+        defines validity raises come from that reader instead of from here.
 
     Raises
     ------
@@ -685,21 +734,44 @@ def decode(profile: Profile, targets: Mapping[str, RawTarget], *, camera: Mappin
         out[name] = _materialise(spec, targets[spec.target], camera, f"frame {frame_id}: channel {name}",
                                  coded.pop(name))
     size = next(iter(targets.values())).size
-    valid, marked, ranges = _valid_mask(profile, out, coded, keeps, size)
-    # The channels that define validity were read through their codes just now, marks
-    # counted; the exact check runs where a marked code occurred. The other coded channels
-    # are checked by whatever reads them.
-    for name in marked:
-        coded[name].verify(valid)
-    for name in [*out, *deferred]:
-        if name in in_range:
-            continue
-        spec = profile.channels[name]
-        where, source = f"frame {frame_id}: channel {name}", f"{targets[spec.target].path} {spec.source}"
-        if name not in ranges:
-            _check_range(name, out[name], valid, where, source)
-        elif not CHANNELS[name].is_integer and ranges[name][0] <= ranges[name][1]:
-            _check_bounds(name, *ranges[name], where, source)
+
+    def mask() -> tuple[BoolArray, dict[str, tuple[float, float]]]:
+        valid, marked, ranges = _valid_mask(profile, out, coded, keeps, size)
+        # The channels that define validity were read through their codes just now, marks
+        # counted; the exact check runs where a marked code occurred. The other coded channels
+        # are checked by whatever reads them.
+        for name in marked:
+            coded[name].verify(valid)
+        return valid, ranges
+
+    def check_deferred(ranges: Mapping[str, tuple[float, float]]) -> None:
+        for name in deferred:
+            spec = profile.channels[name]
+            if not CHANNELS[name].is_integer and ranges[name][0] <= ranges[name][1]:
+                _check_bounds(name, *ranges[name], f"frame {frame_id}: channel {name}",
+                              f"{targets[spec.target].path} {spec.source}")
+
+    def compute_valid() -> BoolArray:
+        valid, ranges = mask()
+        check_deferred(ranges)
+        return valid
+
+    tests = None
+    # Validity is left to its first reader only when nothing else here needs it: no array to
+    # range-check, no derived channel to make.
+    if defer_valid and all(n in in_range for n in out) and \
+            all(n in out or n in coded or n in deferred or n in absent for n in names):
+        tests = _valid_tests(profile, coded, keeps, targets, camera, compute_valid)
+    if tests is not None:
+        valid: BoolArray | ValidTests = tests
+    else:
+        valid, ranges = mask()
+        for name in out:
+            if name not in in_range:
+                spec = profile.channels[name]
+                _check_range(name, out[name], valid, f"frame {frame_id}: channel {name}",
+                             f"{targets[spec.target].path} {spec.source}")
+        check_deferred(ranges)
     for name in names:
         if name in out or name in coded or name in deferred or name in absent:
             continue

@@ -73,7 +73,8 @@ class Coded:
     refuses the code, anywhere; bit 1: the value leaves the channel's range, on
     valid pixels); None when no code is marked. Whoever reads the codes checks
     them: ``Frame.channels`` when it makes the array, the table kernel in the same
-    pass as the boxes. ``check(codes, flags, valid)`` counts marked pixels per bit,
+    pass as the boxes. ``check(codes, flags, valid)`` counts marked pixels per bit
+    (``valid`` None: bit 1 anywhere too),
     and ``fail(valid)`` decodes them by the array path, which raises its error if it
     has one (the marks are a superset: a NaN on a pixel that is not valid is allowed).
     """
@@ -83,14 +84,20 @@ class Coded:
     gather: Callable[[AnyArray, AnyArray], AnyArray]
     dtype: np.dtype
     flags: AnyArray | None = None
-    check: Callable[[AnyArray, AnyArray, AnyArray], tuple[int, int]] | None = None
+    check: Callable[[AnyArray, AnyArray, AnyArray | None], tuple[int, int]] | None = None
     fail: Callable[[AnyArray], None] | None = None
 
-    def verify(self, valid: AnyArray) -> None:
+    def verify(self, valid: AnyArray | Callable[[], AnyArray]) -> None:
         """Raise the decoding error, if there is one, when a marked code occurs (bit 0
-        anywhere, bit 1 where valid)."""
+        anywhere, bit 1 where valid). ``valid`` may be the function that gives it: a frame's
+        validity may not be computed yet, and it is then computed only when a code carries a
+        mark somewhere (a bit-1 mark counted anywhere is a superset of the valid ones)."""
         if self.flags is None or self.check is None or self.fail is None:
             return
+        if callable(valid):
+            if self.check(self.codes, self.flags, None) == (0, 0):
+                return
+            valid = valid()
         refused, breaking = self.check(self.codes, self.flags, valid)
         if refused or breaking:
             self.fail(valid)
@@ -103,7 +110,7 @@ class _Channels(Mapping[str, AnyArray]):
     __slots__ = ("_arrays", "_coded", "_deferred", "_frame_id", "_size", "_valid")
 
     def __init__(self, arrays: dict[str, AnyArray], coded: dict[str, Coded],
-                 deferred: dict[str, Callable[[], AnyArray]], valid: AnyArray, size: tuple[int, int],
+                 deferred: dict[str, Callable[[], AnyArray]], valid: Callable[[], AnyArray], size: tuple[int, int],
                  frame_id: str) -> None:
         self._arrays = arrays
         self._coded = coded
@@ -158,56 +165,105 @@ def _frozen(name: str, arr: AnyArray, size: tuple[int, int], frame_id: str) -> A
 
 
 @dataclass(frozen=True, slots=True)
+class ValidTests:
+    """A frame's validity not computed yet: the tests that define it, in a form a pass over
+    the frame can run itself (the table kernel, which then never reads a mask), and
+    ``compute``, which makes the mask the way decode does and raises decode's errors.
+
+    ``coded`` holds, per coded channel that defines validity, its codes and a table with an
+    entry per code: bit 0 set where the code keeps a pixel valid, bit 1 where the code is
+    marked (the channel's exact check must run if it occurs). ``plane`` is the stored float
+    plane of the one channel tested by interval, ``(x, lo, hi, fine_lo, fine_hi)``: a pixel
+    stays valid where ``lo < x < hi``, and where ``x`` lies outside ``[fine_lo, fine_hi]``
+    (NaN included) the channel's exact checks must run. Inside those bounds the decoder has
+    shown that nothing it checks can fail, so a pass that finds no marked code and no value
+    outside them has the mask ``compute`` would make without any error."""
+
+    coded: tuple[tuple[AnyArray, AnyArray], ...]
+    plane: tuple[AnyArray, float, float, float, float] | None
+    compute: Callable[[], BoolArray]
+
+
 class Frame:
     """One frame of canonical channels.
 
     Every array is C-contiguous, read-only, of the channel's canonical dtype and
     of shape ``(H, W)`` or ``(H, W, k)``. ``valid`` is True where a pixel holds
     geometry with material data; classification leaves the other pixels unlabelled.
+    It may be given as :class:`ValidTests`, computed on first access: the table
+    kernel can then run the tests in its own pass (``pending_valid``). A frame is
+    immutable.
+
+    ``coded`` holds channels kept as codes; ``deferred`` channels decoded on first
+    access, by a function the decoder checked already (a channel that only defines
+    validity, whose test and range check ran on its stored values).
     """
+
+    __slots__ = ("_pending", "_valid", "channels", "coded", "deferred", "id", "meta")
 
     id: str
     channels: Mapping[str, AnyArray]
-    valid: BoolArray
     meta: FrameMeta
-    coded: Mapping[str, Coded] = field(default_factory=dict)
-    # Channels decoded on first access, by a function the decoder checked already (a channel
-    # that only defines validity, whose test and range check ran on its stored values).
-    deferred: Mapping[str, Callable[[], AnyArray]] = field(default_factory=dict)
+    coded: Mapping[str, Coded]
+    deferred: Mapping[str, Callable[[], AnyArray]]
 
-    def __post_init__(self) -> None:
-        h, w = self.meta.size
+    def __init__(self, id: str, channels: Mapping[str, AnyArray], valid: BoolArray | ValidTests,
+                 meta: FrameMeta, coded: Mapping[str, Coded] | None = None,
+                 deferred: Mapping[str, Callable[[], AnyArray]] | None = None) -> None:
+        coded = dict(coded or {})
+        deferred = dict(deferred or {})
+        h, w = meta.size
         frozen: dict[str, AnyArray] = {}
-        for name, c in self.coded.items():
+        for name, c in coded.items():
             spec = get_channel(name)
-            if name in self.channels or spec.components != 1 or c.dtype != spec.dtype:
-                raise ValueError(f"frame {self.id}: coded channel {name!r} must be a scalar {spec.dtype} "
+            if name in channels or spec.components != 1 or c.dtype != spec.dtype:
+                raise ValueError(f"frame {id}: coded channel {name!r} must be a scalar {spec.dtype} "
                                  "channel given once")
             n_codes = _CODES.get(c.codes.dtype)
             if c.codes.shape != (h, w) or n_codes is None:
-                raise ValueError(f"frame {self.id}: codes of {name!r} must be uint8/uint16 of shape "
+                raise ValueError(f"frame {id}: codes of {name!r} must be uint8/uint16 of shape "
                                  f"{(h, w)}, found {c.codes.dtype} of shape {c.codes.shape}")
             if c.table.ndim != 1 or c.table.shape[0] < n_codes:
-                raise ValueError(f"frame {self.id}: the code table of {name!r} must list every "
+                raise ValueError(f"frame {id}: the code table of {name!r} must list every "
                                  f"{c.codes.dtype} code, found shape {c.table.shape}")
-        for name in self.deferred:
+        for name in deferred:
             get_channel(name)
-            if name in self.channels or name in self.coded:
-                raise ValueError(f"frame {self.id}: deferred channel {name!r} must be given once")
-        for name, arr in self.channels.items():
-            frozen[name] = _frozen(name, arr, (h, w), self.id)
-        if self.valid.shape != (h, w) or self.valid.dtype != np.bool_:
-            raise ValueError(
-                f"frame {self.id}: valid must be bool of shape {(h, w)}, "
-                f"found {self.valid.dtype} of shape {self.valid.shape}"
-            )
-        valid = np.ascontiguousarray(self.valid).view()
-        valid.flags.writeable = False
-        object.__setattr__(self, "channels", _Channels(frozen, dict(self.coded), dict(self.deferred), valid, (h, w),
-                                                          self.id))
-        object.__setattr__(self, "coded", MappingProxyType(dict(self.coded)))
-        object.__setattr__(self, "deferred", MappingProxyType(dict(self.deferred)))
-        object.__setattr__(self, "valid", valid)
+            if name in channels or name in coded:
+                raise ValueError(f"frame {id}: deferred channel {name!r} must be given once")
+        for name, arr in channels.items():
+            frozen[name] = _frozen(name, arr, (h, w), id)
+        pending = valid if isinstance(valid, ValidTests) else None
+        set_ = object.__setattr__
+        set_(self, "id", id)
+        set_(self, "meta", meta)
+        set_(self, "_pending", pending)
+        set_(self, "_valid", None if pending is not None else _checked_mask(valid, (h, w), id))
+        set_(self, "channels", _Channels(frozen, coded, deferred, self._mask, (h, w), id))
+        set_(self, "coded", MappingProxyType(coded))
+        set_(self, "deferred", MappingProxyType(deferred))
+
+    def __setattr__(self, name: str, value: object) -> None:
+        raise AttributeError(f"Frame is immutable: cannot set {name!r}")
+
+    def _mask(self) -> BoolArray:
+        valid = self._valid
+        if valid is None:
+            assert self._pending is not None
+            # Two threads may both compute it; they make the same mask.
+            valid = _checked_mask(self._pending.compute(), self.meta.size, self.id)
+            object.__setattr__(self, "_valid", valid)
+        return valid
+
+    @property
+    def valid(self) -> BoolArray:
+        """Pixels with material data (read-only bool (H, W)); computed on first access when
+        the frame was given its tests, raising the decoder's error for a bad value there."""
+        return self._mask()
+
+    @property
+    def pending_valid(self) -> ValidTests | None:
+        """The tests that define ``valid`` while it has not been computed, else None."""
+        return self._pending if self._valid is None else None
 
     @property
     def size(self) -> tuple[int, int]:
@@ -230,5 +286,18 @@ class Frame:
     def __contains__(self, name: object) -> bool:
         return name in self.channels
 
+    def __repr__(self) -> str:
+        return f"<Frame {self.id} {self.meta.size[0]}x{self.meta.size[1]}: {', '.join(self.channels)}>"
 
-__all__ = ["CHANNELS", "Coded", "Frame", "FrameMeta"]
+
+def _checked_mask(valid: Any, size: tuple[int, int], frame_id: str) -> BoolArray:
+    """A read-only view of a validity mask, checked against the frame's size."""
+    if not isinstance(valid, np.ndarray) or valid.shape != size or valid.dtype != np.bool_:
+        raise ValueError(f"frame {frame_id}: valid must be bool of shape {size}, found "
+                         f"{getattr(valid, 'dtype', type(valid).__name__)} of shape {getattr(valid, 'shape', None)}")
+    view = np.ascontiguousarray(valid).view()
+    view.flags.writeable = False
+    return view
+
+
+__all__ = ["CHANNELS", "Coded", "Frame", "FrameMeta", "ValidTests"]

@@ -183,13 +183,13 @@ class Capture:
                 with contextlib.suppress(CaptureError):
                     self.fetch_more(Path(rel).as_posix())
 
-    def read(self, frame: FrameFiles, timing: dict[str, float] | None = None) -> Frame:
+    def read(self, frame: FrameFiles, timing: dict[str, float] | None = None, *, defer_valid: bool = False) -> Frame:
         """Read and decode one frame; stage times go into ``timing`` when given (for a URL
-        capture, "read" includes the download)."""
+        capture, "read" includes the download). ``defer_valid`` is decode's."""
         if self.remote is not None:
             t0 = time.perf_counter()
             with self.local(frame) as (cap, local):
-                decoded = cap.read(local, timing)
+                decoded = cap.read(local, timing, defer_valid=defer_valid)
             if timing is not None:
                 timing["read"] = time.perf_counter() - t0 - timing.get("decode", 0.0)
             return decoded
@@ -206,10 +206,11 @@ class Capture:
                     "in roughness/metallic/specular on a test frame) and so mask labels; capture "
                     "with ZIP, PIZ or no compression"), stacklevel=2)
         t1 = time.perf_counter()
-        decoded = decode(self.profile, raw, camera=camera, channels=channels, frame_id=frame.frame_id)
+        decoded = decode(self.profile, raw, camera=camera, channels=channels, frame_id=frame.frame_id,
+                         defer_valid=defer_valid)
         if self.source is not None:
-            # The frame's sources name the capture's files, not the copies (gone soon). Frame is
-            # frozen and its __post_init__ rebuilds its channels, so replace() cannot be used.
+            # The frame's sources name the capture's files, not the copies (gone soon). A Frame
+            # is immutable and its constructor checks and wraps its channels again, so its meta is set in place.
             sources = {t: self._shown(Path(p)) for t, p in decoded.meta.sources.items()}
             object.__setattr__(decoded, "meta", dataclasses.replace(decoded.meta, sources=sources))
         if timing is not None:
@@ -379,7 +380,8 @@ def score_frame(capture: Capture, frame: FrameFiles, rules: RuleSet, *, gt_dir: 
         with capture.local(frame) as (cap, local):
             return score_frame(cap, local, rules, gt_dir=gt_dir, boundary_tolerance=boundary_tolerance)
     timing: dict[str, float] = {}
-    decoded = capture.read(frame, timing)
+    # Validity is left to the table kernel, which tests it in its own pass.
+    decoded = capture.read(frame, timing, defer_valid=True)
     t0 = time.perf_counter()
     truth: IndexArray | CodedTruth
     if gt_dir is not None:
@@ -743,7 +745,8 @@ def _frame_work(cap: Capture, lcap: Capture, frame: FrameFiles, kind: str, args:
     staging = args[0]
     before = _stamps(cap, frame, None) if cap.remote is None else {}
     seconds: dict[str, float] = {}
-    decoded = lcap.read(frame, seconds)
+    # A label map needs no mask of its own: the table kernel tests validity in its pass.
+    decoded = lcap.read(frame, seconds, defer_valid=kind != "decode")
     if cap.remote is not None:
         seconds["read"] += fetched
     writes: dict[str, Callable[[Path], None]]
@@ -1629,7 +1632,8 @@ def bench_dir(path: str | Path, *, profile: Profile | str, rules: RuleSet | None
                         read_raw(frame.files[target])
                 t1 = time.perf_counter()
                 timing: dict[str, float] = {}
-                decoded = cap.read(frame, timing)
+                # As evaluate decodes: validity left to the table kernel's pass when rules run.
+                decoded = cap.read(frame, timing, defer_valid=rules is not None)
                 totals["bare_read"] += t1 - t0
                 totals["read_overhead"] += max(timing["read"] - (t1 - t0), 0.0)
                 totals["decode"] += timing["decode"]

@@ -14,11 +14,19 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gbuftools._memo import ByIdentity
-from gbuftools.kernels._classify import LutPrep, default_thread_count, lut_prep, run_classify, run_lut_planes
+from gbuftools.kernels._classify import (
+    LutPrep,
+    _readonly_empty,
+    default_thread_count,
+    lut_prep,
+    run_classify,
+    run_lut_planes,
+)
 from gbuftools.kernels._classify import threads as _threads_ctx
 
 __all__ = [
     "ClassifyResult",
+    "KeepPlane",
     "and_keep",
     "boundary_counts",
     "boundary_offsets",
@@ -44,6 +52,19 @@ __all__ = [
     "unorm_codes",
     "vector_stats",
 ]
+
+
+@dataclass(frozen=True, slots=True)
+class KeepPlane:
+    """A float plane that validity tests inside :func:`classify_planes_lut`'s pass: a pixel
+    stays valid only where ``lo < x < hi``, and is flagged (counted in ``flagged``) where
+    ``x`` lies outside ``[fine_lo, fine_hi]``, NaN included. Bounds are taken as float32."""
+
+    x: NDArray[np.float32]
+    lo: float
+    hi: float
+    fine_lo: float
+    fine_hi: float
 
 
 @dataclass(frozen=True, slots=True)
@@ -407,11 +428,11 @@ def classify_confusion_lut(
     return classify_planes_lut(tuple(codes), luts, valid, box_class, class_ids, gt, n_threads=n_threads)
 
 
-def flag_counts(codes: tuple[NDArray[Any], ...], flags: tuple[NDArray[np.uint8], ...], valid: NDArray[np.bool_], *,
-                n_threads: int | None = None) -> list[tuple[int, int]]:
+def flag_counts(codes: tuple[NDArray[Any], ...], flags: tuple[NDArray[np.uint8], ...],
+                valid: NDArray[np.bool_] | None, *, n_threads: int | None = None) -> list[tuple[int, int]]:
     """Per channel, ``(n_any, n_valid)``: pixels anywhere whose code has bit 0 of
-    ``flags[c][code]`` set, and pixels where ``valid`` whose code has bit 1 set. One
-    parallel pass over all channels; ``flags[c]`` lists every code of ``codes[c]``."""
+    ``flags[c][code]`` set, and pixels where ``valid`` (None: anywhere) whose code has bit 1
+    set. One parallel pass over all channels; ``flags[c]`` lists every code of ``codes[c]``."""
     from gbuftools.kernels._gather import flag_counts_planes
 
     if not isinstance(codes, tuple) or len(codes) != len(flags):
@@ -423,12 +444,13 @@ def flag_counts(codes: tuple[NDArray[Any], ...], flags: tuple[NDArray[np.uint8],
         if f.dtype != np.uint8 or f.ndim != 1 or f.shape[0] < _n_codes(cd.dtype):
             raise TypeError(f"flags[{c}]: expected uint8 with an entry per {cd.dtype} code, found "
                             f"{f.dtype} {f.shape}")
-        if cd.shape != valid.shape:
-            raise TypeError(f"codes[{c}]: expected shape {valid.shape}, found {cd.shape}")
-    if valid.dtype != np.bool_:
+        if cd.shape != codes[0].shape or (valid is not None and cd.shape != valid.shape):
+            raise TypeError(f"codes[{c}]: expected shape {codes[0].shape if valid is None else valid.shape}, "
+                            f"found {cd.shape}")
+    if valid is not None and valid.dtype != np.bool_:
         raise TypeError(f"valid: expected bool, found {valid.dtype}")
     n_chunks = _thread_count(n_threads)
-    flat_valid = _readonly(np.ascontiguousarray(valid).reshape(-1))
+    flat_valid = _readonly_empty(np.bool_) if valid is None else _readonly(np.ascontiguousarray(valid).reshape(-1))
     out: list[tuple[int, int]] = [(0, 0)] * len(codes)
     # One pass per code type (8-bit stencil, half material codes) rather than widening
     # the narrow codes into a copy.
@@ -642,7 +664,7 @@ def gather_normalize3(tables: list[NDArray[np.float32]], codes: list[NDArray[Any
 def classify_planes_lut(
     codes: tuple[NDArray[Any], ...],
     luts: NDArray[np.uint64],
-    valid: NDArray[np.bool_],
+    valid: NDArray[np.bool_] | None,
     box_class: NDArray[np.int32],
     class_ids: NDArray[np.uint16],
     gt: NDArray[np.int32] | None,
@@ -650,6 +672,7 @@ def classify_planes_lut(
     gt_codes: NDArray[Any] | None = None,
     gt_table: NDArray[np.int32] | None = None,
     flag_bit: int | None = None,
+    keep: KeepPlane | None = None,
     n_threads: int | None = None,
 ) -> ClassifyResult:
     """:func:`classify_confusion_lut` over one code array per channel instead of a stacked one.
@@ -661,6 +684,10 @@ def classify_planes_lut(
     code, -1 = ignored), looked up inside the kernel. ``flag_bit`` names a bit of the table
     words that marks codes rather than a box (above the boxes); the result's ``flagged``
     counts the pixels where any channel's code carries it, from the same pass.
+    ``valid`` None starts every pixel valid. ``keep`` (which needs ``flag_bit``) is a float
+    plane validity also tests in the same pass; its flagged pixels are counted with the
+    marked codes. A coded validity test needs no argument: it is one more channel whose
+    table word is all boxes for a code it keeps and none for one it does not.
     """
     if not isinstance(codes, tuple) or not codes:
         raise TypeError("codes: expected a non-empty tuple of (H, W) code arrays")
@@ -676,8 +703,9 @@ def classify_planes_lut(
         raise TypeError(f"luts: expected uint8/16/32/64, found {getattr(luts, 'dtype', type(luts).__name__)}")
     luts = _check_array("luts", luts, luts.dtype, 2, f"(C, {LUT_SIZE})")
     _check_shape("luts", luts, (len(codes), LUT_SIZE), f"one {LUT_SIZE}-entry table per channel")
-    valid = _check_array("valid", valid, np.bool_, 2, "(H, W)")
-    _check_shape("valid", valid, shape, "(H, W) of codes")
+    if valid is not None:
+        valid = _check_array("valid", valid, np.bool_, 2, "(H, W)")
+        _check_shape("valid", valid, shape, "(H, W) of codes")
     box_class = _check_array("box_class", box_class, np.int32, 1, "(B,)")
     if box_class.shape[0] > luts.dtype.itemsize * 8:
         raise ValueError(f"box_class: {luts.dtype} tables hold at most {luts.dtype.itemsize * 8} boxes, "
@@ -689,6 +717,14 @@ def classify_planes_lut(
     if flag_bit is not None and not box_class.shape[0] <= flag_bit < luts.dtype.itemsize * 8:
         raise ValueError(f"flag_bit: expected a bit above the {box_class.shape[0]} boxes of {luts.dtype} words, "
                          f"found {flag_bit}")
+    kept = None
+    if keep is not None:
+        if flag_bit is None:
+            raise ValueError("keep: a kept plane's flagged pixels need a flag_bit")
+        x = _check_array("keep.x", keep.x, np.float32, 2, "(H, W)")
+        _check_shape("keep.x", x, shape, "(H, W) of codes")
+        kept = (_readonly(x.reshape(-1)),
+                _readonly(np.array([keep.lo, keep.hi, keep.fine_lo, keep.fine_hi], np.float32)))
     n_pixels = height * width
     # Read-only views throughout: the kernel is compiled per argument type, and writable
     # and read-only arrays are different types to numba (a mixed tuple would not even be
@@ -705,9 +741,9 @@ def classify_planes_lut(
     labels, confusion, ignored, flagged = run_lut_planes(
         tuple(_readonly(c.reshape(n_pixels)) for c in codes),
         _LUT_PREPS.get_if_unchanging(tables, (code_type, flag_bit), prep),
-        _readonly(valid.reshape(n_pixels)), _readonly(class_ids),
+        None if valid is None else _readonly(valid.reshape(n_pixels)), _readonly(class_ids),
         None if gt is None else _readonly(gt.reshape(n_pixels)), _thread_count(n_threads),
-        None if gt_codes is None else _readonly(gt_codes.reshape(n_pixels)), flag_bit)
+        None if gt_codes is None else _readonly(gt_codes.reshape(n_pixels)), flag_bit, kept)
     return ClassifyResult(labels=labels.reshape(height, width), confusion=confusion, overlap=None,
                           ignored=ignored, flagged=flagged)
 

@@ -228,17 +228,37 @@ for _i in range(64):
 
 @njit(**NJIT)
 def _lut_mask(codes: tuple[NDArray[np.uint16], ...], luts: NDArray[np.uint64], full: np.uint64,
-              valid_blk: NDArray[np.bool_], s: int, e: int, mask: NDArray[np.uint64], flag_word: np.uint64) -> None:
+              valid: NDArray[np.bool_], keep_x: NDArray[np.float32], keep_bounds: NDArray[np.float32],
+              s: int, e: int, mask: NDArray[np.uint64], flag_word: np.uint64) -> None:
     """mask[:e - s] = the AND of pixels s..e's table words, all-ones to start where valid.
 
     ``flag_word`` (0, or one spare bit of the table words) is set in the tables for codes
     the decoder must look at *not* (the caller inverts it): the same AND then leaves it
     clear exactly where some channel's code carries the mark, so no second accumulator
     is needed. An invalid pixel starts from the flag bit alone: it matches no box but is
-    still checked."""
+    still checked. An empty ``valid`` starts every pixel valid. A non-empty ``keep_x`` is a
+    float plane that validity also tests, in the same pass: a pixel stays valid where
+    ``keep_bounds[0] < x < keep_bounds[1]``, and is flagged where x lies outside
+    ``[keep_bounds[2], keep_bounds[3]]`` (NaN included)."""
     m = e - s
-    for j in range(m):
-        mask[j] = full if valid_blk[j] else flag_word
+    if valid.shape[0] > 0:
+        valid_blk = valid[s:e]
+        for j in range(m):
+            mask[j] = full if valid_blk[j] else flag_word
+    else:
+        for j in range(m):
+            mask[j] = full
+    if keep_x.shape[0] > 0:
+        x = keep_x[s:e]
+        lo, hi, fine_lo, fine_hi = keep_bounds[0], keep_bounds[1], keep_bounds[2], keep_bounds[3]
+        boxes = full & ~flag_word
+        none = flag_word ^ flag_word
+        for j in range(m):
+            v = x[j]
+            # Non-short-circuit tests, so that the loop has no branch to keep it from vectorising.
+            kept = (v > lo) & (v < hi)
+            fine = (v >= fine_lo) & (v <= fine_hi)
+            mask[j] &= (boxes if kept else none) | (flag_word if fine else none)
     # A homogeneous tuple is indexed at run time, so one loop serves any count.
     for c in range(len(codes)):
         row = codes[c][s:e]
@@ -282,6 +302,8 @@ def lut_planes_kernel(
     luts: NDArray[np.uint64],
     full: np.uint64,
     valid: NDArray[np.bool_],
+    keep_x: NDArray[np.float32],
+    keep_bounds: NDArray[np.float32],
     box_class: NDArray[np.int32],
     first: NDArray[np.int32],
     word_labels: NDArray[np.uint16],
@@ -313,8 +335,10 @@ def lut_planes_kernel(
     ignored cell for -1), so no index array is made. With 8-bit words and 8-bit truth codes,
     ``word_cells`` (else empty) holds the cell (times N_SUB) of every pair of truth code and
     word, at code * 256 + word: one load per pixel for the histogram. Chunk t counts into
-    ``flag_parts[t, 0]`` the pixels where a channel's code carries the flag. Compiled on
-    first use for each channel count, code type and word type, then cached."""
+    ``flag_parts[t, 0]`` the pixels where a channel's code carries the flag. ``valid`` may be
+    empty (every pixel starts valid) and ``keep_x`` a float plane validity also tests (empty for
+    none; see :func:`_lut_mask`). Compiled on first use for each channel count, code type and
+    word type, then cached."""
     n = labels.shape[0]
     n_classes = class_ids.shape[0]
     ignored_cell = n_classes * n_classes
@@ -332,7 +356,7 @@ def lut_planes_kernel(
         for s in range(start, stop, _BLOCK):
             e = min(s + _BLOCK, stop)
             m = e - s
-            _lut_mask(codes, luts, full, valid[s:e], s, e, mask, flag_word)
+            _lut_mask(codes, luts, full, valid, keep_x, keep_bounds, s, e, mask, flag_word)
             if by_word:
                 # The common case in table loads: label and histogram cell per pixel, with no
                 # branch, multiply or bit search. The flag count has a loop of its own: counted in
@@ -401,29 +425,36 @@ def lut_prep(luts: NDArray[Any], box_class: NDArray[np.int32], class_ids: NDArra
 def run_lut_planes(
     codes: tuple[NDArray[np.uint16], ...],
     prep: LutPrep,
-    valid: NDArray[np.bool_],
+    valid: NDArray[np.bool_] | None,
     class_ids: NDArray[np.uint16],
     gt: NDArray[np.int32] | None,
     n_chunks: int,
     gt_codes: NDArray[np.uint8] | None = None,
     flag_bit: int | None = None,
+    keep: tuple[NDArray[np.float32], NDArray[np.float32]] | None = None,
 ) -> tuple[NDArray[np.uint16], NDArray[np.int64] | None, int | None, int | None]:
     """Run :func:`lut_planes_kernel` with :func:`lut_prep`'s tables; return flat labels, the
     summed matrix, the ignored count and, with ``flag_bit``, the count of pixels whose codes
-    carry that bit in some channel."""
+    carry that bit in some channel (or whose ``keep`` value lies outside its fine bounds).
+    ``valid`` None starts every pixel valid; ``keep`` is the float plane validity also tests
+    and its four bounds (see :func:`_lut_mask`)."""
     n_classes = class_ids.shape[0]
     score = gt is not None or gt_codes is not None
-    labels = np.empty(valid.shape[0], np.uint16)
+    labels = np.empty(codes[0].shape[0], np.uint16)
     conf_parts = _confusion_parts(n_classes, n_chunks, score)
     if gt is None:
         gt = _readonly_empty(np.int32)
     if gt_codes is None:
         gt_codes = _readonly_empty(np.uint8)
+    if valid is None:
+        valid = _readonly_empty(np.bool_)
+    keep_x, keep_bounds = (_readonly_empty(np.float32), _readonly_empty(np.float32)) if keep is None else keep
     luts, full, box_class, first, word_labels, gt_cells, word_cells, flag_word = prep
     flag_parts = np.zeros((n_chunks, 1), np.int64)
     with threads(n_chunks):
-        lut_planes_kernel(codes, luts, full, valid, box_class, first, word_labels, class_ids, gt,
-                          gt_codes, gt_cells, word_cells, labels, conf_parts, flag_word, flag_parts, n_chunks, score)
+        lut_planes_kernel(codes, luts, full, valid, keep_x, keep_bounds, box_class, first, word_labels, class_ids,
+                          gt, gt_codes, gt_cells, word_cells, labels, conf_parts, flag_word, flag_parts, n_chunks,
+                          score)
     flagged = None if flag_bit is None else int(flag_parts.sum())
     if not score:
         return labels, None, None, flagged

@@ -76,22 +76,30 @@ def gather_interleaved(tables: NDArray[np.float32], codes: tuple[NDArray[np.uint
 def flag_counts_planes(codes: tuple[NDArray[np.uint16], ...], flags: NDArray[np.uint8], valid: NDArray[np.bool_],
                        parts: NDArray[np.int64]) -> None:
     """Per chunk t and channel c, into ``parts[t, c]``: (pixels whose code has bit 0 of
-    ``flags[c, code]``, anywhere; valid pixels whose code has bit 1). Compiled on first
-    use per channel count and code type."""
-    n = valid.shape[0]
+    ``flags[c, code]``, anywhere; valid pixels whose code has bit 1, or with an empty
+    ``valid`` every pixel whose code has it). Compiled on first use per channel count and
+    code type."""
+    n = codes[0].shape[0]
     n_chunks = parts.shape[0]
+    everywhere = valid.shape[0] == 0
     for t in prange(n_chunks):
         start, stop = span(t, n, n_chunks)
-        vs = valid[start:stop]
         for c in range(len(codes)):
             row = codes[c][start:stop]
             table = flags[c]
             a = 0
             v = 0
-            for i in range(row.shape[0]):
-                f = table[row[i]]
-                a += f & 1
-                v += (f >> 1) & vs[i]
+            if everywhere:
+                for i in range(row.shape[0]):
+                    f = table[row[i]]
+                    a += f & 1
+                    v += f >> 1
+            else:
+                vs = valid[start:stop]
+                for i in range(row.shape[0]):
+                    f = table[row[i]]
+                    a += f & 1
+                    v += (f >> 1) & vs[i]
             parts[t, c, 0] = a
             parts[t, c, 1] = v
 

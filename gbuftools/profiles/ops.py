@@ -12,7 +12,7 @@ import functools
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any, Literal, NamedTuple
 
 import numpy as np
 
@@ -53,6 +53,21 @@ class Param:
         return None
 
 
+class KeepBounds(NamedTuple):
+    """What ``OpSpec.keep_bounds`` gives, as float32 values: decode(x) is finite exactly where
+    ``lo < x < hi``; for x in ``[fine_lo, fine_hi]`` decode does not refuse x, and where it is
+    finite it lies in ``[out_lo, out_hi]``. A pass that finds every value inside the fine
+    bounds therefore knows the mask ``keep_finite`` would make, and that the range of the
+    channel's valid values lies in ``[out_lo, out_hi]``, without computing either."""
+
+    lo: float
+    hi: float
+    fine_lo: float
+    fine_hi: float
+    out_lo: float
+    out_hi: float
+
+
 @dataclass(frozen=True, slots=True)
 class OpSpec:
     """One op of the vocabulary.
@@ -80,6 +95,10 @@ class OpSpec:
     # still valid (inf, -inf when none), without making decode(x); it raises OpInputError
     # where decode would. It lets a channel that only defines validity skip its array.
     keep_finite: Callable[[AnyArray, Mapping[str, Any], AnyArray], tuple[float, float]] | None = None
+    # For ops with keep_finite whose test is an interval of the input: its bounds (KeepBounds),
+    # so that another pass (the table kernel's) can run the test and know when the checks of
+    # keep_finite could fail.
+    keep_bounds: Callable[[Mapping[str, Any]], KeepBounds] | None = None
     # For vector ops whose input comes through one code table per component (the element-wise
     # ops before them evaluated over every stored code): ``from_tables(tables, codes, params)``
     # is decode of the vector ``tables[c][codes[c]]`` in the pass that gathers it, or None when
@@ -450,20 +469,32 @@ def _refuse_device_depth(d: AnyArray) -> None:
         f"{int(bad.sum())} bad value(s) (e.g. {float(d[bad].flat[0])!r})")
 
 
+def _reversed_z_bounds(p: Mapping[str, Any]) -> KeepBounds:
+    near = np.float32(p["near"])
+    fmax = float(np.finfo(np.float32).max)
+    # near / d for d up to near * 2**126 is at least the smallest normal float32, never 0
+    # (division rounds monotonically and that bound is representable); d is finite up to fmax.
+    tiny = np.finfo(np.float32).tiny
+    fine_hi = np.float32(min(fmax, float(near) / float(tiny)))
+    while near / fine_hi < tiny:
+        fine_hi = np.nextafter(fine_hi, np.float32(0))
+    # near / d is finite exactly where d lies above the largest device depth whose quotient
+    # overflows (a tiny one, or 0) and below inf.
+    return KeepBounds(_overflowing_divisor(near), np.inf, 0.0, float(fine_hi), float(tiny), fmax)
+
+
 def _reversed_z_keep(x: AnyArray, p: Mapping[str, Any], valid: AnyArray) -> tuple[float, float]:
     from gbuftools.kernels import interval_keep
 
     d = np.ascontiguousarray(x, dtype=np.float32)
     near = np.float32(p["near"])
-    # near / d is finite exactly where d lies above the largest device depth whose quotient
-    # overflows (a tiny one, or 0) and below inf; float32 division is monotone, so the depth
-    # range is near over the device depth range, reversed.
-    n_bad, lo, hi = interval_keep(d, valid, keep=(_overflowing_divisor(near), np.inf),
-                                  ok=(0.0, float(np.finfo(np.float32).max)))
+    bounds = _reversed_z_bounds(p)
+    n_bad, lo, hi = interval_keep(d, valid, keep=(bounds.lo, bounds.hi), ok=(0.0, float(np.finfo(np.float32).max)))
     if n_bad:
         _refuse_device_depth(d)
     if lo > hi:
         return np.inf, -np.inf
+    # float32 division is monotone, so the depth range is near over the device depth range, reversed.
     return float(near / np.float32(hi)), float(near / np.float32(lo))
 
 
@@ -498,6 +529,7 @@ _register(OpSpec(
     decode=_reversed_z_decode,
     domain=lambda x, _: np.isfinite(x) & (x >= 0),
     keep_finite=_reversed_z_keep,
+    keep_bounds=_reversed_z_bounds,
     encode=_reversed_z_encode,
 ))
 
@@ -564,13 +596,20 @@ def _refuse_far_depth(v: AnyArray, p: Mapping[str, Any]) -> None:
                        f"{p['threshold']:g} mean no geometry")
 
 
+def _far_to_inf_bounds(p: Mapping[str, Any]) -> KeepBounds:
+    # Finite output exactly below the threshold, where the output is the input; only NaN and
+    # -inf are refused. The fine bounds leave out 0 and below, which no depth may hold.
+    threshold = float(np.float32(p["threshold"]))
+    smallest = float(np.nextafter(np.float32(0), np.float32(1)))
+    return KeepBounds(-np.inf, threshold, smallest, np.inf, smallest, threshold)
+
+
 def _far_to_inf_keep(x: AnyArray, p: Mapping[str, Any], valid: AnyArray) -> tuple[float, float]:
     from gbuftools.kernels import interval_keep
 
     v = np.ascontiguousarray(x, dtype=np.float32)
-    # Finite output exactly below the threshold, where the output is the input.
-    n_bad, lo, hi = interval_keep(v, valid, keep=(-np.inf, float(np.float32(p["threshold"]))),
-                                  ok=(-float(np.finfo(np.float32).max), np.inf))
+    bounds = _far_to_inf_bounds(p)
+    n_bad, lo, hi = interval_keep(v, valid, keep=(bounds.lo, bounds.hi), ok=(-float(np.finfo(np.float32).max), np.inf))
     if n_bad:
         _refuse_far_depth(v, p)
     return lo, hi
@@ -591,6 +630,7 @@ _register(OpSpec(
     decode=_far_to_inf_decode,
     domain=lambda x, _: ~(np.isnan(x) | (x == -np.inf)),
     keep_finite=_far_to_inf_keep,
+    keep_bounds=_far_to_inf_bounds,
     encode=_far_to_inf_encode,
 ))
 

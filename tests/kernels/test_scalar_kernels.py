@@ -118,6 +118,9 @@ def test_flag_counts_and_keep_and_gather_int_match_numpy(dtype: type, threads: i
     assert kernels.flag_counts((codes, other), (flags, other_flags), valid, n_threads=threads) == [
         (int((f & 1).sum()), int(((f >> 1) & 1)[valid].sum())),
         (int((g & 1).sum()), int(((g >> 1) & 1)[valid].sum()))]
+    # Without a mask (validity not computed yet) bit 1 is counted anywhere too.
+    assert kernels.flag_counts((codes, other), (flags, other_flags), None, n_threads=threads) == [
+        (int((f & 1).sum()), int(((f >> 1) & 1).sum())), (int((g & 1).sum()), int(((g >> 1) & 1).sum()))]
     keep = rng.random(n_codes) < 0.5
     out = valid.copy()
     assert kernels.and_keep(out, codes, keep, n_threads=threads) == 0
@@ -202,6 +205,62 @@ def test_lut_over_separate_planes_matches_the_oracle(data: st.DataObject, n_chan
     _, want = classify_confusion_lut_reference(codes.astype(np.int64), values, lo, hi, box_class, class_ids,
                                                wide_table[wide_codes], valid)
     assert np.array_equal(wide.labels, labels) and np.array_equal(wide.confusion, want)
+
+
+@settings(max_examples=60, deadline=None)
+@given(data=st.data(), n_channels=st.integers(1, 3), n_boxes=st.integers(1, 63), threads=st.integers(1, 3),
+       with_valid=st.booleans(), coded_truth=st.booleans())
+def test_validity_tested_in_the_lut_pass_matches_the_oracle(data: st.DataObject, n_channels: int, n_boxes: int,
+                                                            threads: int, with_valid: bool, coded_truth: bool) -> None:
+    # A float plane that validity tests inside the pass (a depth's interval): the labels and
+    # confusion of the oracle on the mask valid & lo < x < hi, and flagged counts the pixels
+    # whose value lies outside [fine_lo, fine_hi] with those that carry a marked code.
+    rng = np.random.default_rng(data.draw(st.integers(0, 2**32 - 1)))
+    h, w = 13, 37
+    codes = rng.integers(0, 65536, (n_channels, h, w)).astype(np.uint16)
+    values = [rng.random(65536).astype(np.float32) for _ in range(n_channels)]
+    lo = rng.random((n_boxes, n_channels)).astype(np.float32) * 0.5
+    hi = lo + 0.5
+    box_class = rng.integers(1, 4, n_boxes).astype(np.int32)
+    class_ids = np.arange(4, dtype=np.uint16) * 2
+    luts = kernels.build_luts(lo, hi, values)
+    marked = rng.random(65536) < 0.001
+    luts[0] |= marked.astype(np.uint64) << np.uint64(n_boxes)
+    special = np.array([np.nan, np.inf, -np.inf, -0.0, 0.0, 1e-45, -1.0, 0.5, 1.0, 2.0, 3.0], np.float32)
+    x = np.where(rng.random((h, w)) < 0.5, rng.choice(special, (h, w)),
+                 rng.normal(1, 1.5, (h, w))).astype(np.float32)
+    bounds = sorted(data.draw(st.lists(st.sampled_from([-np.inf, -1.0, 0.0, 0.5, 2.0, np.inf]), min_size=4,
+                                       max_size=4)))
+    keep = kernels.KeepPlane(x, bounds[1], bounds[2], bounds[0], bounds[3])
+    valid = rng.random((h, w)) < 0.8 if with_valid else None
+    gt_table = rng.integers(-1, 4, 256).astype(np.int32)
+    gt_codes = rng.integers(0, 256, (h, w)).astype(np.uint8)
+    truth = dict(gt_codes=gt_codes, gt_table=gt_table) if coded_truth else {}
+    got = kernels.classify_planes_lut(tuple(codes), kernels.narrow_luts(luts, n_boxes + 1), valid, box_class,
+                                      class_ids, None if coded_truth else gt_table[gt_codes], flag_bit=n_boxes,
+                                      keep=keep, n_threads=threads, **truth)
+    with np.errstate(invalid="ignore"):
+        mask = (np.ones((h, w), bool) if valid is None else valid) & (x > keep.lo) & (x < keep.hi)
+        fine = (x >= keep.fine_lo) & (x <= keep.fine_hi)
+    labels, confusion = classify_confusion_lut_reference(codes.astype(np.int64), values, lo, hi, box_class,
+                                                         class_ids, gt_table[gt_codes], mask)
+    assert np.array_equal(got.labels, labels) and np.array_equal(got.confusion, confusion)
+    assert got.flagged == int((~fine | marked[codes[0]]).sum())
+
+
+def test_a_kept_plane_is_checked() -> None:
+    codes = (np.zeros((2, 2), np.uint16),)
+    luts = np.zeros((1, kernels.LUT_SIZE), np.uint8)
+    args = (codes, luts, None, np.ones(1, np.int32), np.arange(2, dtype=np.uint16), None)
+    with pytest.raises(ValueError, match="need a flag_bit"):
+        kernels.classify_planes_lut(*args, keep=kernels.KeepPlane(np.zeros((2, 2), np.float32), 0, 1, 0, 1))
+    with pytest.raises(TypeError, match=r"keep\.x: expected dtype float32"):
+        kernels.classify_planes_lut(*args, flag_bit=1, keep=kernels.KeepPlane(np.zeros((2, 2)), 0, 1, 0, 1))
+    with pytest.raises(ValueError, match=r"keep\.x"):
+        kernels.classify_planes_lut(*args, flag_bit=1, keep=kernels.KeepPlane(np.zeros((2, 3), np.float32), 0, 1, 0, 1))
+    # Without a mask or a plane every pixel starts valid.
+    got = kernels.classify_planes_lut(codes, np.ones((1, kernels.LUT_SIZE), np.uint8), *args[2:])
+    assert got.labels.tolist() == [[1, 1], [1, 1]]
 
 
 def test_lut_tables_changed_between_calls_are_used_as_changed() -> None:

@@ -86,3 +86,30 @@ def test_a_frame_decodes_its_depth_when_read_with_the_values_of_the_array_path(
     assert np.array_equal(frame.channels["depth"], depth)
     assert np.array_equal(frame.valid, np.isfinite(depth) & (frame.channels["shading_model"] != 0))
     assert not frame.valid[0, :5].any() and frame.valid.any()
+
+
+def test_every_op_that_keeps_finite_values_states_its_bounds() -> None:
+    assert {name for name, op in OPS.items() if op.keep_bounds is not None} == set(PARAMS)
+
+
+@pytest.mark.parametrize("name", sorted(PARAMS))
+@settings(max_examples=150, deadline=None)
+@given(data=st.data(), n=st.integers(0, 300))
+def test_keep_bounds_are_those_decoding_keeps_and_checks(name: str, data: st.DataObject, n: int) -> None:
+    # The table kernel runs a kept channel's test from these bounds alone: the kept interval
+    # must be exactly where decoding is finite, and inside the fine bounds decoding must
+    # refuse nothing and give only values within out_lo..out_hi, which decode then shows
+    # its channel's range check passes.
+    op = OPS[name]
+    params: dict[str, Any] = data.draw(PARAMS[name])
+    x = data.draw(arrays(np.float32, n, elements=_values))
+    assert op.keep_bounds is not None and op.domain is not None
+    b = op.keep_bounds(params)
+    accepted = op.domain(x, params)
+    fine = (x >= np.float32(b.fine_lo)) & (x <= np.float32(b.fine_hi))
+    assert accepted[fine].all()
+    out = op.decode(x[accepted], params)
+    kept = (x[accepted] > np.float32(b.lo)) & (x[accepted] < np.float32(b.hi))
+    assert np.array_equal(kept, np.isfinite(out))
+    inside = out[fine[accepted] & kept]
+    assert ((inside >= np.float32(b.out_lo)) & (inside <= np.float32(b.out_hi))).all()
