@@ -199,7 +199,7 @@ class Frame:
     validity, whose test and range check ran on its stored values).
     """
 
-    __slots__ = ("_pending", "_valid", "channels", "coded", "deferred", "id", "meta")
+    __slots__ = ("_validity", "channels", "coded", "deferred", "id", "meta")
 
     id: str
     channels: Mapping[str, AnyArray]
@@ -232,38 +232,28 @@ class Frame:
                 raise ValueError(f"frame {id}: deferred channel {name!r} must be given once")
         for name, arr in channels.items():
             frozen[name] = _frozen(name, arr, (h, w), id)
-        pending = valid if isinstance(valid, ValidTests) else None
+        validity = _Validity(valid, (h, w), id)
         set_ = object.__setattr__
         set_(self, "id", id)
         set_(self, "meta", meta)
-        set_(self, "_pending", pending)
-        set_(self, "_valid", None if pending is not None else _checked_mask(valid, (h, w), id))
-        set_(self, "channels", _Channels(frozen, coded, deferred, self._mask, (h, w), id))
+        set_(self, "_validity", validity)
+        set_(self, "channels", _Channels(frozen, coded, deferred, validity.mask, (h, w), id))
         set_(self, "coded", MappingProxyType(coded))
         set_(self, "deferred", MappingProxyType(deferred))
 
     def __setattr__(self, name: str, value: object) -> None:
         raise AttributeError(f"Frame is immutable: cannot set {name!r}")
 
-    def _mask(self) -> BoolArray:
-        valid = self._valid
-        if valid is None:
-            assert self._pending is not None
-            # Two threads may both compute it; they make the same mask.
-            valid = _checked_mask(self._pending.compute(), self.meta.size, self.id)
-            object.__setattr__(self, "_valid", valid)
-        return valid
-
     @property
     def valid(self) -> BoolArray:
         """Pixels with material data (read-only bool (H, W)); computed on first access when
         the frame was given its tests, raising the decoder's error for a bad value there."""
-        return self._mask()
+        return self._validity.mask()
 
     @property
     def pending_valid(self) -> ValidTests | None:
         """The tests that define ``valid`` while it has not been computed, else None."""
-        return self._pending if self._valid is None else None
+        return self._validity.pending()
 
     @property
     def size(self) -> tuple[int, int]:
@@ -288,6 +278,37 @@ class Frame:
 
     def __repr__(self) -> str:
         return f"<Frame {self.id} {self.meta.size[0]}x{self.meta.size[1]}: {', '.join(self.channels)}>"
+
+
+class _Validity:
+    """A frame's mask, or its tests until the mask is first asked for. The frame and its
+    channels share it; it holds neither, so that a frame is freed by reference counting
+    alone (a cycle would keep every frame's arrays until the garbage collector ran)."""
+
+    __slots__ = ("_mask", "_size", "_tests", "frame_id")
+
+    def __init__(self, valid: BoolArray | ValidTests, size: tuple[int, int], frame_id: str) -> None:
+        self._size = size
+        self.frame_id = frame_id
+        self._tests = valid if isinstance(valid, ValidTests) else None
+        self._mask = None if self._tests is not None else _checked_mask(valid, size, frame_id)
+
+    def mask(self) -> BoolArray:
+        valid = self._mask
+        if valid is None:
+            tests = self._tests
+            if tests is None:
+                # Another thread computed it between the two reads (it sets the mask first).
+                return self.mask()
+            # Two threads may both compute it; they make the same mask.
+            valid = _checked_mask(tests.compute(), self._size, self.frame_id)
+            self._mask = valid
+            # The tests hold the frame's stored arrays; the mask is all that is needed now.
+            self._tests = None
+        return valid
+
+    def pending(self) -> ValidTests | None:
+        return self._tests
 
 
 def _checked_mask(valid: Any, size: tuple[int, int], frame_id: str) -> BoolArray:

@@ -167,3 +167,27 @@ def test_a_frame_whose_validity_needs_an_array_computes_it_at_decode(make_captur
     a, _ = classify(eager, rules, truth=np.zeros(eager.size, np.int32))
     b, _ = classify(frame, rules, truth=np.zeros(frame.size, np.int32))
     assert np.array_equal(a.labels, b.labels) and np.array_equal(frame.valid, eager.valid)
+
+
+@pytest.mark.parametrize("defer", [True, False])
+def test_a_frame_is_freed_by_reference_counting_alone(defer: bool) -> None:
+    # A reference cycle between a frame and its channels would keep every frame's stored
+    # arrays alive until the garbage collector ran: a long run's memory grew by frames.
+    import gc
+    import weakref
+
+    rules = load_rules(SCENE_RULES)
+    capture = open_capture(ROOT / "sample_dumps" / "unreal-gbuffer", "unreal-gbuffer",
+                           channels=rules_channels(rules, gt_dir=None))
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        frame = capture.read(capture.frames[0], defer_valid=defer)
+        assert (frame.pending_valid is not None) == defer
+        codes = weakref.ref(frame.coded["roughness"].codes)
+        classify(frame, rules, truth=coded_truth(frame, rules))
+        del frame
+        assert codes() is None
+    finally:
+        if enabled:
+            gc.enable()
