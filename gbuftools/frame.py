@@ -124,6 +124,9 @@ class _Channels(Mapping[str, AnyArray]):
         if arr is not None:
             return arr
         if name in self._deferred:
+            # A deferred channel defines validity, and its range check runs with the mask: the
+            # mask first, so that reading the channel raises what decode would have.
+            self._valid()
             arr = _frozen(name, self._deferred[name](), self._size, self._frame_id)
         else:
             c = self._coded[name]
@@ -243,6 +246,14 @@ class Frame:
 
     def __setattr__(self, name: str, value: object) -> None:
         raise AttributeError(f"Frame is immutable: cannot set {name!r}")
+
+    # Immutable, so a copy is the frame itself (as for a tuple); the default copy would set
+    # its slots one by one, which __setattr__ refuses.
+    def __copy__(self) -> Frame:
+        return self
+
+    def __deepcopy__(self, memo: dict[int, object]) -> Frame:
+        return self
 
     @property
     def valid(self) -> BoolArray:

@@ -185,11 +185,13 @@ class Capture:
 
     def read(self, frame: FrameFiles, timing: dict[str, float] | None = None, *, defer_valid: bool = False) -> Frame:
         """Read and decode one frame; stage times go into ``timing`` when given (for a URL
-        capture, "read" includes the download). ``defer_valid`` is decode's."""
+        capture, "read" includes the download). ``defer_valid`` is decode's, for a local
+        capture: a URL capture's frame is decoded from copies that are gone when this returns,
+        and an error raised later would name them instead of the capture's files."""
         if self.remote is not None:
             t0 = time.perf_counter()
             with self.local(frame) as (cap, local):
-                decoded = cap.read(local, timing, defer_valid=defer_valid)
+                decoded = cap.read(local, timing)
             if timing is not None:
                 timing["read"] = time.perf_counter() - t0 - timing.get("decode", 0.0)
             return decoded

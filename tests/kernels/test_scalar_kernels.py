@@ -229,9 +229,11 @@ def test_validity_tested_in_the_lut_pass_matches_the_oracle(data: st.DataObject,
     special = np.array([np.nan, np.inf, -np.inf, -0.0, 0.0, 1e-45, -1.0, 0.5, 1.0, 2.0, 3.0], np.float32)
     x = np.where(rng.random((h, w)) < 0.5, rng.choice(special, (h, w)),
                  rng.normal(1, 1.5, (h, w))).astype(np.float32)
-    bounds = sorted(data.draw(st.lists(st.sampled_from([-np.inf, -1.0, 0.0, 0.5, 2.0, np.inf]), min_size=4,
-                                       max_size=4)))
-    keep = kernels.KeepPlane(x, bounds[1], bounds[2], bounds[0], bounds[3])
+    # The kept interval and the fine one independently: reversed-Z's lies inside its fine one,
+    # far_to_inf's reaches below it (-inf) while its fine one reaches above (inf).
+    edges = st.sampled_from([-np.inf, -1.0, 0.0, 0.5, 2.0, np.inf])
+    kept, fine_bounds = (sorted(data.draw(st.lists(edges, min_size=2, max_size=2))) for _ in range(2))
+    keep = kernels.KeepPlane(x, kept[0], kept[1], fine_bounds[0], fine_bounds[1])
     valid = rng.random((h, w)) < 0.8 if with_valid else None
     gt_table = rng.integers(-1, 4, 256).astype(np.int32)
     gt_codes = rng.integers(0, 256, (h, w)).astype(np.uint8)

@@ -148,7 +148,6 @@ def test_a_value_outside_the_fine_bounds_that_breaks_nothing_gives_the_eager_sco
     assert np.array_equal(got.labels, want.labels) and np.array_equal(got_conf.counts, want_conf.counts)
     assert deferred.pending_valid is None and not deferred.valid[at]
     # In fine bounds nothing is flagged and the mask is never computed.
-    again = capture.read(capture.frames[0], defer_valid=True)
     _rewrite(next(folder.glob("*SceneDepth*.exr")), "R", lambda plane: plane.__setitem__(at, 0.5))
     again = _open(folder).read(capture.frames[0], defer_valid=True)
     classify(again, rules, truth=coded_truth(again, rules))
@@ -191,3 +190,67 @@ def test_a_frame_is_freed_by_reference_counting_alone(defer: bool) -> None:
     finally:
         if enabled:
             gc.enable()
+
+
+def test_a_depth_a_coded_validity_test_marks_raises_the_decoders_error_from_the_pass(tmp_path: Path) -> None:
+    # Unreal's buffer visualisation stores depth as half codes, so its validity test is a
+    # coded one, run in the pass as one more table channel whose marks carry the spare bit:
+    # 0 or a negative depth where there is geometry is decode's range error, -inf a refusal.
+    rules = load_rules(SCENE_RULES)
+    for value, message in [(-1.0, "depth must be > 0 on valid pixels"), (0.0, "depth must be > 0 on valid pixels"),
+                           (-np.inf, "NaN or -inf")]:
+        folder = tmp_path / str(value)
+        folder.mkdir()
+        for p in (ROOT / "sample_dumps" / "unreal-bufferviz").iterdir():
+            (folder / p.name).write_bytes(p.read_bytes())
+        path = folder / "HighresScreenshot00012_SceneDepthWorldUnits.exr"
+        stored = OpenEXR.File(str(path), separate_channels=True).parts[0].channels["R"].pixels
+
+        def spoil(plane: np.ndarray, at: tuple[int, int] = _first(stored < 1000), value: float = value) -> None:
+            plane[at] = np.float16(value)
+
+        _rewrite(path, "R", spoil)
+        capture = open_capture(folder, "unreal-bufferviz", channels=rules_channels(rules, gt_dir=None))
+        frame = next(f for f in capture.frames if f.frame_id == "HighresScreenshot00012")
+        with pytest.raises(InvalidPixelsError, match=message) as eager:
+            capture.read(frame)
+        deferred = capture.read(frame, defer_valid=True)
+        assert deferred.pending_valid is not None and deferred.pending_valid.coded
+        with pytest.raises(InvalidPixelsError) as late:
+            classify(deferred, rules, truth=coded_truth(deferred, rules))
+        assert str(late.value) == str(eager.value)
+        with pytest.raises(InvalidPixelsError) as scored:
+            score_frame(capture, frame, rules)
+        assert str(scored.value) == str(eager.value)
+
+
+def test_a_kept_depth_whose_view_depth_underflows_is_the_range_error_wherever_it_is_read(
+        make_capture: Callable[..., Path]) -> None:
+    # near 1e-30 over a device depth of 1e20 is 0 in float32: a kept pixel whose depth breaks
+    # the range check. The pass flags it (above the fine bound), and reading the depth channel
+    # of a frame whose mask is not made yet makes it first: both raise decode's error.
+    folder, channels = _unreal_capture(make_capture, near=1e-30)
+    at = _first(channels["shading_model"] != 0)
+    _rewrite(next(folder.glob("*SceneDepth*.exr")), "R", lambda plane: plane.__setitem__(at, 1e20))
+    capture = _open(folder)
+    rules = load_rules(SCENE_RULES)
+    with pytest.raises(InvalidPixelsError, match="depth must be > 0 on valid pixels") as eager:
+        capture.read(capture.frames[0])
+    deferred = capture.read(capture.frames[0], defer_valid=True)
+    with pytest.raises(InvalidPixelsError) as late:
+        classify(deferred, rules, truth=coded_truth(deferred, rules))
+    assert str(late.value) == str(eager.value)
+    deferred = capture.read(capture.frames[0], defer_valid=True)
+    with pytest.raises(InvalidPixelsError) as read:
+        deferred["depth"]
+    assert str(read.value) == str(eager.value)
+
+
+def test_a_frame_copies_as_itself() -> None:
+    import copy
+
+    capture = open_capture(ROOT / "sample_dumps" / "unreal-gbuffer", "unreal-gbuffer")
+    frame = capture.read(capture.frames[0])
+    assert copy.copy(frame) is frame and copy.deepcopy(frame) is frame
+    with pytest.raises(AttributeError, match="immutable"):
+        frame.meta = None  # type: ignore[misc]
