@@ -8,6 +8,10 @@ stays warm, then times, each in a fresh process:
 - the bare read: OpenEXR reading every file ``gbuf evaluate`` opens, with the same thread policy;
 - ``gbuf evaluate --jobs 1`` and ``--jobs 2`` (start-up included), checking both give one report.
 Peak memory is the largest resident set of any one process of the run (getrusage of children).
+Each command also runs on a one-frame capture of the same files, so that the last columns give
+what a frame costs after start-up, (seconds on N frames - seconds on 1) / (N - 1), and its ratio
+to the bare read's: read, decode, classify and score without the fixed cost of a process
+(imports, loading the cached kernels), which bench_startup.py measures.
 """
 
 from __future__ import annotations
@@ -70,29 +74,44 @@ def main() -> int:
     parser.add_argument("--frames", type=int, default=200)
     parser.add_argument("--folder", type=pathlib.Path, default=None)
     args = parser.parse_args()
+    if args.frames < 2:
+        parser.error("--frames: at least 2, so that a frame after start-up can be timed")
     base = args.folder or pathlib.Path(tempfile.mkdtemp(prefix="gbuf-scale-"))
-    folder = base / f"x{args.frames}"
-    if not folder.is_dir():
-        build(folder, args.frames)
+    folder, one = base / f"x{args.frames}", base / "x1"
+    for path, n in ((folder, args.frames), (one, 1)):
+        if not path.is_dir():
+            build(path, n)
     gbuf = str(pathlib.Path(sys.executable).parent / "gbuf")
-    bare, bare_mb = measure([sys.executable, "-c", BARE.format(targets=TARGETS), str(folder)])
+
+    def bare_read(path: pathlib.Path) -> tuple[float, float]:
+        return measure([sys.executable, "-c", BARE.format(targets=TARGETS), str(path)])
+
+    def evaluate(path: pathlib.Path, jobs: int, report: pathlib.Path) -> tuple[float, float]:
+        # --overwrite: a folder kept from an earlier run holds its report and manifest.
+        return measure([gbuf, "-q", "evaluate", str(path), "-p", "unreal-gbuffer", "-r", str(RULES),
+                        "--jobs", str(jobs), "-o", str(report), "--overwrite"])
+
+    (bare, bare_mb), (bare_one, _) = bare_read(folder), bare_read(one)
     rows, reports = [], []
     for jobs in (1, 2):
         report = base / f"report-{jobs}.json"
-        # --overwrite: a folder kept from an earlier run holds its report and manifest.
-        seconds, mb = measure([gbuf, "-q", "evaluate", str(folder), "-p", "unreal-gbuffer", "-r", str(RULES),
-                               "--jobs", str(jobs), "-o", str(report), "--overwrite"])
-        rows.append((jobs, seconds, mb))
+        seconds, mb = evaluate(folder, jobs, report)
+        alone, _ = evaluate(one, jobs, base / f"report-{jobs}-one.json")
+        rows.append((jobs, seconds, mb, alone))
         doc = json.loads(report.read_text())
         reports.append([f["confusion"] for f in doc["frames"]])
     assert reports[0] == reports[1], "--jobs 1 and --jobs 2 scored differently"
+    per_bare = (bare - bare_one) / (args.frames - 1)
     print(f"{args.frames} frames of 1920x1080 (ZIP), rules {RULES.name}, {os.cpu_count()} cores; each run a "
-          "fresh process, start-up included")
-    print(f"{'run':>24} {'seconds':>8} {'frames/s':>9} {'x bare read':>12} {'peak RSS MB':>12}")
-    print(f"{'bare EXR reads':>24} {bare:>8.2f} {args.frames / bare:>9.2f} {1.0:>12.2f} {bare_mb:>12.0f}")
-    for jobs, seconds, mb in rows:
+          "fresh process, start-up included; per frame after start-up from the same command on 1 frame")
+    print(f"{'run':>24} {'seconds':>8} {'frames/s':>9} {'x bare read':>12} {'peak RSS MB':>12} "
+          f"{'1 frame s':>10} {'ms/frame after':>15} {'x bare read':>12}")
+    print(f"{'bare EXR reads':>24} {bare:>8.2f} {args.frames / bare:>9.2f} {1.0:>12.2f} {bare_mb:>12.0f} "
+          f"{bare_one:>10.2f} {1000 * per_bare:>15.1f} {1.0:>12.2f}")
+    for jobs, seconds, mb, alone in rows:
+        per = (seconds - alone) / (args.frames - 1)
         print(f"{f'gbuf evaluate --jobs {jobs}':>24} {seconds:>8.2f} {args.frames / seconds:>9.2f} "
-              f"{seconds / bare:>12.2f} {mb:>12.0f}")
+              f"{seconds / bare:>12.2f} {mb:>12.0f} {alone:>10.2f} {1000 * per:>15.1f} {per / per_bare:>12.2f}")
     print("the two evaluate runs gave the same per-frame confusions")
     return 0
 
