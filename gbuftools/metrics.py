@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from gbuftools._defaults import DEFAULT_BOUNDARY_TOLERANCE
 from gbuftools._typing import AnyArray, CountArray, IndexArray
 
 
@@ -91,7 +92,6 @@ class Confusion:
 
 
 BOUNDARY_COLUMNS = ("matched_predicted", "predicted", "matched_true", "true")
-DEFAULT_BOUNDARY_TOLERANCE = 2
 
 
 @dataclass(frozen=True, slots=True)

@@ -6,11 +6,12 @@ import contextlib
 import math
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import click
 
-from gbuftools.profiles import Profile, load_profile
+if TYPE_CHECKING:
+    from gbuftools.profiles import Profile
 
 F = Callable[..., Any]
 
@@ -50,6 +51,7 @@ def profile_option(required: bool = True) -> Callable[[F], F]:
 
 
 def resolve_profile(name: str, options: tuple[str, ...]) -> Profile:
+    from gbuftools.profiles import load_profile
     return load_profile(name, options=_pairs(options, "--option"))
 
 

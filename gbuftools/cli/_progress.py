@@ -8,11 +8,12 @@ import os
 import sys
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
-from typing import Any, TextIO
+from typing import TYPE_CHECKING, Any, TextIO
 
 from gbuftools.errors import GbufError
-from gbuftools.pipeline import open_capture
-from gbuftools.profiles import Profile
+
+if TYPE_CHECKING:
+    from gbuftools.profiles import Profile
 
 log = logging.getLogger("gbuftools")
 Total = int | None | Callable[[], int | None]
@@ -35,6 +36,7 @@ def _count(total: Total) -> int | None:
 
 def frames_in(capture: Path | str, profile: Profile, *, channels: Iterable[str] | None = None) -> Callable[[], int]:
     """A function counting a capture's frames by the pipeline's own discovery, for sizing a bar."""
+    from gbuftools.pipeline import open_capture
     return lambda: len(open_capture(capture, profile, channels=channels).frames)
 
 

@@ -4,16 +4,17 @@ from __future__ import annotations
 
 import json
 import math
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import click
 
-from gbuftools.channels import CHANNELS
-from gbuftools.profiles import Profile, ProfileEntry
-from gbuftools.report import STAGES, Report, to_jsonable
+if TYPE_CHECKING:
+    from gbuftools.profiles import Profile, ProfileEntry
+    from gbuftools.report import Report
 
 
 def emit_json(doc: Any) -> None:
+    from gbuftools.report import to_jsonable
     click.echo(json.dumps(to_jsonable(doc), indent=2, allow_nan=False))
 
 
@@ -54,6 +55,7 @@ def profiles(entries: list[ProfileEntry]) -> None:
 
 
 def profile(p: Profile) -> None:
+    from gbuftools.channels import CHANNELS
     click.echo(f"{p.id}: {p.description}")
     click.echo(f"  engine {p.engine} {p.engine_version}; confidence {p.confidence}")
     click.echo(f"  world axes: {p.world_axes}; depth units: {p.depth_units}")
@@ -107,6 +109,7 @@ def inspect(doc: dict[str, Any]) -> None:
 
 
 def report(r: Report) -> None:
+    from gbuftools.report import STAGES
     doc = r.to_dict()
     names = list(r.class_names[1:])
     rows = []

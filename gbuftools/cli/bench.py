@@ -16,8 +16,6 @@ from gbuftools.cli._options import (
     profile_option,
     resolve_profile,
 )
-from gbuftools.pipeline import bench_dir
-from gbuftools.rules import load_rules
 
 
 @click.command("bench")
@@ -33,6 +31,8 @@ from gbuftools.rules import load_rules
 def command(capture: Path, profile: str, options: tuple[str, ...], rules_path: Path | None,
             camera: tuple[str, ...], repeat: int, max_frames: int | None, as_json: bool) -> None:
     """Seconds per frame of read, decode, classify+score and write, and ratios to the bare read."""
+    from gbuftools.pipeline import bench_dir
+    from gbuftools.rules import load_rules
     doc = bench_dir(capture, profile=resolve_profile(profile, options),
                     rules=load_rules(rules_path) if rules_path else None, camera=camera_values(camera),
                     repeat=repeat, max_frames=max_frames)

@@ -8,7 +8,6 @@ import click
 
 from gbuftools.cli import ExitCode, _render
 from gbuftools.cli._options import PathOrUrl, gate_values, json_option, junit_option, overwrite_option
-from gbuftools.gates import compare, fail_under, load_report, write_junit
 
 
 def _name(report: Path | str) -> str:
@@ -34,6 +33,7 @@ def command(ctx: click.Context, baseline: Path | str, candidate: Path | str, max
             overwrite: bool) -> None:
     """Per class and per frame, what got worse from BASELINE to CANDIDATE (reports of
     `gbuf evaluate --output`). Exit code 1 when a gate fails."""
+    from gbuftools.gates import compare, fail_under, load_report, write_junit
     drops = gate_values(max_drop, "--max-drop")
     floors = gate_values(fail_under_, "--fail-under")
     base, cand = load_report(baseline), load_report(candidate)

@@ -25,7 +25,6 @@ from gbuftools.cli._options import (
     url_capture_argument,
 )
 from gbuftools.cli._progress import frame_bar, frames_in
-from gbuftools.pipeline import decode_dir
 
 log = logging.getLogger("gbuftools")
 
@@ -50,6 +49,7 @@ def command(ctx: click.Context, capture: Path | str, profile: str, options: tupl
     read is skipped and named, and the command exits 5 after writing the others (--fail-fast:
     exit 3 at the first; the frames before it stay). Each frame is recorded in
     OUTPUT/gbuf-manifest.json as it is written; --resume finishes a killed run."""
+    from gbuftools.pipeline import decode_dir
     check_resume(resume, overwrite)
     refuse_jobs_with_scheduler(jobs, scheduler)
     prof = resolve_profile(profile, options)

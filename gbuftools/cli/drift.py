@@ -17,7 +17,6 @@ from gbuftools.cli._options import (
     resolve_profile,
     rules_option,
 )
-from gbuftools.rules import load_rules
 
 
 @click.command("drift")
@@ -41,6 +40,7 @@ def command(ctx: click.Context, capture: Path, profile: str, options: tuple[str,
             max_near: float | None, as_json: bool) -> None:
     """Share of each class's pixels near or outside its boxes' bounds; exit 1 when a gate fails."""
     from gbuftools.fit.drift import drift
+    from gbuftools.rules import load_rules
 
     doc = drift(capture, profile=resolve_profile(profile, options), rules=load_rules(rules_path), margin=margin,
                 by=by, gt_dir=gt_dir, max_outside=max_outside, max_near=max_near, camera=camera_values(camera))

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import click
 
+from gbuftools._defaults import DEFAULT_BOUNDARY_TOLERANCE
 from gbuftools.cli import ExitCode, _render
 from gbuftools.cli._options import (
     PathOrUrl,
@@ -31,9 +32,6 @@ from gbuftools.cli._options import (
     url_gt_dir_option,
 )
 from gbuftools.cli._progress import frame_bar, frames_in
-from gbuftools.metrics import DEFAULT_BOUNDARY_TOLERANCE
-from gbuftools.pipeline import evaluate_dir, refuse_existing_url, report_manifest, rules_channels, write_report
-from gbuftools.rules import load_rules
 
 log = logging.getLogger("gbuftools")
 
@@ -81,6 +79,8 @@ def command(ctx: click.Context, capture: Path | str, profile: str, options: tupl
 
     from gbuftools.export.html import refuse_existing, write_html_report
     from gbuftools.gates import fail_under, write_junit
+    from gbuftools.pipeline import evaluate_dir, refuse_existing_url, report_manifest, rules_channels, write_report
+    from gbuftools.rules import load_rules
 
     check_resume(resume, overwrite)
     refuse_jobs_with_scheduler(jobs, scheduler)

@@ -17,7 +17,6 @@ from gbuftools.cli._options import (
     resolve_profile,
     rules_option,
 )
-from gbuftools.rules import load_rules
 
 
 def _pixel(ctx: click.Context, param: click.Parameter, value: str) -> tuple[int, int]:
@@ -44,6 +43,7 @@ def command(capture: Path, profile: str, options: tuple[str, ...], rules_path: P
             frame_id: str, pixel: tuple[int, int], gt_dir: Path | None, as_json: bool) -> None:
     """Why a pixel gets its label: its values, each box's bounds passed or failed, the first match."""
     from gbuftools.fit.explain import explain_pixel
+    from gbuftools.rules import load_rules
 
     doc = explain_pixel(capture, profile=resolve_profile(profile, options), rules=load_rules(rules_path),
                         frame=frame_id, x=pixel[0], y=pixel[1], gt_dir=gt_dir, camera=camera_values(camera))

@@ -7,6 +7,8 @@ from pathlib import Path
 
 import click
 
+from gbuftools._defaults import DEFAULT_POLYGON_TOLERANCE as DEFAULT_TOLERANCE
+from gbuftools._defaults import FORMAT_NAMES, INSTANCE_MODES
 from gbuftools.cli._options import (
     PathOrUrl,
     camera_option,
@@ -22,10 +24,6 @@ from gbuftools.cli._options import (
     scheduler_option,
     url_capture_argument,
 )
-from gbuftools.export import FORMAT_NAMES, export_dir
-from gbuftools.export.run import INSTANCE_MODES
-from gbuftools.export.yolo import DEFAULT_TOLERANCE
-from gbuftools.rules import load_rules
 
 log = logging.getLogger("gbuftools")
 
@@ -70,6 +68,8 @@ def command(ctx: click.Context, capture: Path | str, profile: str, options: tupl
             instances: str, stuff: str, polygon_tolerance: float, fail_fast: bool, jobs: int | None,
             scheduler: str | None) -> None:
     """Label every frame and write it in training-dataset formats, each read back in the tests."""
+    from gbuftools.export import export_dir
+    from gbuftools.rules import load_rules
     if overwrite and resume:
         raise click.UsageError("--overwrite and --resume exclude each other")
     refuse_jobs_with_scheduler(jobs, scheduler)

@@ -19,7 +19,6 @@ from gbuftools.cli._options import (
     resolve_profile,
     rules_option,
 )
-from gbuftools.rules import load_rules
 
 
 @click.command("histogram")
@@ -41,6 +40,7 @@ def command(capture: Path, profile: str, options: tuple[str, ...], rules_path: P
             overwrite: bool, as_json: bool) -> None:
     """Write a PNG per channel: each ground-truth class's distribution with the rules' intervals over it."""
     from gbuftools.fit.histogram import histograms
+    from gbuftools.rules import load_rules
 
     refs = [c.strip() for c in channels.split(",") if c.strip()] if channels else None
     doc = histograms(capture, output, profile=resolve_profile(profile, options), rules=load_rules(rules_path),

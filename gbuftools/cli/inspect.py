@@ -8,7 +8,6 @@ import click
 
 from gbuftools.cli import _render
 from gbuftools.cli._options import json_option, profile_option, resolve_profile, url_capture_argument
-from gbuftools.pipeline import inspect_dir
 
 
 @click.command("inspect")
@@ -18,6 +17,7 @@ from gbuftools.pipeline import inspect_dir
 @json_option
 def command(capture: Path | str, profile: str | None, options: tuple[str, ...], check: bool, as_json: bool) -> None:
     """Show what a capture folder (or fsspec URL) holds; the profile is matched when not given."""
+    from gbuftools.pipeline import inspect_dir
     doc = inspect_dir(capture, profile=resolve_profile(profile, options) if profile else None, check=check)
     if as_json:
         _render.emit_json(doc)

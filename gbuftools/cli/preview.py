@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from gbuftools.channels import get_channel, split_component
+from gbuftools._defaults import DEFAULT_PER_SHEET, DEFAULT_TILE_WIDTH
 from gbuftools.cli._options import (
     LocalPath,
     camera_option,
@@ -20,8 +20,6 @@ from gbuftools.cli._options import (
     rules_option,
 )
 from gbuftools.cli._progress import frame_bar
-from gbuftools.export.preview import DEFAULT_PER_SHEET, DEFAULT_TILE_WIDTH, open_preview, select_frames, write_sheets
-from gbuftools.rules import load_rules
 
 log = logging.getLogger("gbuftools")
 
@@ -35,6 +33,7 @@ def _frames(_ctx: click.Context, _param: click.Parameter, value: str | None) -> 
 
 
 def _channels(_ctx: click.Context, _param: click.Parameter, value: str | None) -> tuple[str, ...] | None:
+    from gbuftools.channels import get_channel, split_component
     if value is None:
         return None
     refs = tuple(v.strip() for v in value.split(",") if v.strip())
@@ -67,6 +66,8 @@ def command(capture: Path, profile: str, options: tuple[str, ...], rules_path: P
             gt_dir: Path | None, frames: int | str | None, channels: tuple[str, ...] | None,
             per_sheet: int | None, tile_width: int, output: Path, overwrite: bool) -> None:
     """Contact sheets: per frame base colour, channels, mask overlay and errors against the truth."""
+    from gbuftools.export.preview import open_preview, select_frames, write_sheets
+    from gbuftools.rules import load_rules
     if per_sheet is not None and output.suffix.lower() == ".png":
         raise click.UsageError("--per-sheet needs a folder as --output; a .png output is one sheet of every frame")
     job = open_preview(capture, profile=resolve_profile(profile, options), rules=load_rules(rules_path),

@@ -4,10 +4,8 @@ from __future__ import annotations
 
 import click
 
-from gbuftools.channels import CHANNELS
 from gbuftools.cli import _render
 from gbuftools.cli._options import json_option, resolve_profile
-from gbuftools.profiles import describe_ops, discover
 
 
 @click.group("profiles", invoke_without_command=True)
@@ -15,6 +13,8 @@ from gbuftools.profiles import describe_ops, discover
 @click.pass_context
 def command(ctx: click.Context, as_json: bool) -> None:
     """The built-in and installed profiles and what each decodes."""
+    from gbuftools.channels import CHANNELS
+    from gbuftools.profiles import discover
     if ctx.invoked_subcommand is not None:
         return
     entries = discover()
@@ -42,6 +42,7 @@ def show(name: str, options: tuple[str, ...]) -> None:
 @json_option
 def ops(as_json: bool) -> None:
     """The closed vocabulary of decode ops."""
+    from gbuftools.profiles import describe_ops
     if as_json:
         _render.emit_json(describe_ops())
     else:

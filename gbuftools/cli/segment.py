@@ -26,8 +26,6 @@ from gbuftools.cli._options import (
     url_capture_argument,
 )
 from gbuftools.cli._progress import frame_bar, frames_in
-from gbuftools.pipeline import segment_dir
-from gbuftools.rules import load_rules
 
 log = logging.getLogger("gbuftools")
 
@@ -53,6 +51,8 @@ def command(ctx: click.Context, capture: Path | str, profile: str, options: tupl
     named, and the command exits 5 after writing the others (--fail-fast: exit 3 at the first;
     the frames before it stay). Each frame is recorded in OUTPUT/gbuf-manifest.json as it is
     written; --resume finishes a killed run."""
+    from gbuftools.pipeline import segment_dir
+    from gbuftools.rules import load_rules
     check_resume(resume, overwrite)
     refuse_jobs_with_scheduler(jobs, scheduler)
     prof, rules = resolve_profile(profile, options), load_rules(rules_path)

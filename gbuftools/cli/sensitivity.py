@@ -17,7 +17,6 @@ from gbuftools.cli._options import (
     resolve_profile,
     rules_option,
 )
-from gbuftools.rules import load_rules
 
 
 def _steps(ctx: click.Context, param: click.Parameter, value: str) -> tuple[int, ...]:
@@ -45,6 +44,7 @@ def command(capture: Path, profile: str, options: tuple[str, ...], rules_path: P
             gt_dir: Path | None, steps: tuple[int, ...], cliff: float, as_json: bool) -> None:
     """How each bound's class IoU changes as the bound moves by ±k codes; bounds on a cliff are flagged."""
     from gbuftools.fit.sensitivity import sensitivity
+    from gbuftools.rules import load_rules
 
     doc = sensitivity(capture, profile=resolve_profile(profile, options), rules=load_rules(rules_path),
                       gt_dir=gt_dir, steps=steps, cliff=cliff, camera=camera_values(camera))

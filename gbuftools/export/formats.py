@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from gbuftools._defaults import FORMAT_NAMES as FORMAT_NAMES  # kept here by name for its users
 from gbuftools._typing import AnyArray
 from gbuftools.export.instances import Instance
 from gbuftools.io import write_bytes_atomic
@@ -101,4 +102,3 @@ def registry() -> dict[str, Format]:
     return {f.name: f for f in formats}
 
 
-FORMAT_NAMES = ("ids", "voc", "cityscapes", "coco", "coco-panoptic", "yolo-seg")

@@ -6,13 +6,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from gbuftools._defaults import ID_CHANNELS as ID_CHANNELS  # kept here by name for its users
 from gbuftools._typing import AnyArray, BoolArray
 
 # Connected components join pixels that touch by an edge or a corner (skimage's
 # connectivity=2 in 2-D), the same neighbourhood the polygon tracer joins
 # (find_contours with fully_connected="high"), so a component is one polygon part.
 CONNECTIVITY = 8
-ID_CHANNELS = ("object_id", "stencil")
 
 
 @dataclass(frozen=True, slots=True)

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gbuftools._defaults import DEFAULT_PER_SHEET, DEFAULT_TILE_WIDTH
 from gbuftools._typing import AnyArray, IndexArray
 from gbuftools.channels import get_channel
 from gbuftools.classify import LabelMap, classify, ignore_in_eval
@@ -45,8 +46,6 @@ ERROR_LEGEND: tuple[tuple[str, Color], ...] = (
     ("false positive", FP_COLOR), ("false negative", FN_COLOR), ("wrong class", WRONG_COLOR),
     ("ignored", IGNORED_COLOR))
 
-DEFAULT_TILE_WIDTH = 320
-DEFAULT_PER_SHEET = 8
 _TITLE_H, _CAPTION_H, _GAP, _LEGEND_LINE = 22, 14, 6, 18
 _CHAR_W = 6.2  # average advance of DejaVu Sans at 8 pt, 100 dpi, to size the frame-id column
 

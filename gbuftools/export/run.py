@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from gbuftools._defaults import INSTANCE_MODES
 from gbuftools._version import __version__
 from gbuftools.classify import classify
 from gbuftools.errors import CaptureError, ExportError, GbufError, OutputError, OutputExistsError, reworded
@@ -45,7 +46,6 @@ log = logging.getLogger("gbuftools")
 
 MANIFEST = "export.json"
 CLASSES = "classes.json"
-INSTANCE_MODES = ("auto", *ID_CHANNELS, "components")
 Progress = Callable[[str], None]
 # Uploads (and read-backs of a resume) at once to a URL export: each is a round trip to the store.
 _URL_THREADS = 8

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gbuftools._defaults import DEFAULT_POLYGON_TOLERANCE as DEFAULT_TOLERANCE
 from gbuftools._typing import AnyArray, BoolArray
 from gbuftools.export.formats import ExportContext, Format, FrameLabels, Record, write_text
 from gbuftools.rules import RuleSet
@@ -14,7 +15,6 @@ from gbuftools.rules import RuleSet
 # Douglas-Peucker tolerance of skimage.measure.approximate_polygon, in pixels: a
 # simplified edge strays at most this far from the traced boundary, which itself
 # runs half a pixel outside the instance's pixel centres.
-DEFAULT_TOLERANCE = 0.5
 # Simplifying a thin or tiny instance (a one-pixel line) can collapse it to a sliver
 # whose edges run through pixel centres; such an instance is traced exactly instead.
 MIN_SIMPLIFIED_IOU = 0.9

@@ -189,11 +189,12 @@ def test_inspect_with_no_matching_profile_lists_candidates(runner: CliRunner, tm
 
 
 def test_internal_errors_exit_4_with_a_request_to_report(runner: CliRunner, monkeypatch: pytest.MonkeyPatch) -> None:
-    import gbuftools.cli.evaluate as mod
+    import gbuftools.pipeline as mod
 
     def boom(*_: object, **__: object) -> None:
         raise ZeroDivisionError("simulated bug")
 
+    # The command imports evaluate_dir from the pipeline when it runs.
     monkeypatch.setattr(mod, "evaluate_dir", boom)
     code, _, err = invoke(runner, *EVALUATE)
     assert code == ExitCode.INTERNAL and "please report" in err and "Traceback" not in err
