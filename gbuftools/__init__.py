@@ -80,7 +80,8 @@ def __getattr__(name: str) -> object:
 
 
 def __dir__() -> list[str]:
-    return sorted(__all__)
+    # What is bound already (dunders, loaded submodules) and what loads on access.
+    return sorted(set(globals()) | set(__all__))
 
 
 __all__ = [

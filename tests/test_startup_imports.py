@@ -23,7 +23,8 @@ def test_importing_the_package_loads_nothing_heavy() -> None:
 
 
 @pytest.mark.parametrize("args", [["--help"], ["evaluate", "--help"], ["export", "--help"], ["preview", "--help"],
-                                  ["bench", "--help"], ["fit", "--help"]], ids=" ".join)
+                                  ["bench", "--help"], ["fit", "--help"], ["profiles", "--help"],
+                                  ["profiles", "show", "--help"], ["profiles", "ops", "--help"]], ids=" ".join)
 def test_cli_help_loads_nothing_heavy(args: list[str]) -> None:
     # Each command imports the library when it runs, not when the group lists it.
     code = f"from gbuftools.cli import cli\ncli({args!r}, prog_name='gbuf', standalone_mode=False)"
@@ -37,7 +38,7 @@ def test_the_package_names_load_on_first_access() -> None:
     assert callable(gbuftools.decode) and gbuftools.decode.__module__ == "gbuftools.decode"
     assert callable(gbuftools.encode) and callable(gbuftools.classify)
     assert gbuftools.open_capture.__module__ == "gbuftools.pipeline"
-    assert set(gbuftools.__all__) <= set(dir(gbuftools))
+    assert set(gbuftools.__all__) <= set(dir(gbuftools)) and {"__path__", "decode"} <= set(dir(gbuftools))
     for name in gbuftools.__all__:
         getattr(gbuftools, name)
     with pytest.raises(AttributeError, match="no attribute 'nope'"):

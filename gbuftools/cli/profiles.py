@@ -13,10 +13,11 @@ from gbuftools.cli._options import json_option, resolve_profile
 @click.pass_context
 def command(ctx: click.Context, as_json: bool) -> None:
     """The built-in and installed profiles and what each decodes."""
-    from gbuftools.channels import CHANNELS
-    from gbuftools.profiles import discover
     if ctx.invoked_subcommand is not None:
         return
+    from gbuftools.channels import CHANNELS
+    from gbuftools.profiles import discover
+
     entries = discover()
     if as_json:
         _render.emit_json([{"id": e.id, "path": str(e.path), "origin": e.origin, "error": e.error,
