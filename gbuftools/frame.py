@@ -296,11 +296,11 @@ class _Validity:
     channels share it; it holds neither, so that a frame is freed by reference counting
     alone (a cycle would keep every frame's arrays until the garbage collector ran)."""
 
-    __slots__ = ("_mask", "_size", "_tests", "frame_id")
+    __slots__ = ("_frame_id", "_mask", "_size", "_tests")
 
     def __init__(self, valid: BoolArray | ValidTests, size: tuple[int, int], frame_id: str) -> None:
         self._size = size
-        self.frame_id = frame_id
+        self._frame_id = frame_id
         self._tests = valid if isinstance(valid, ValidTests) else None
         self._mask = None if self._tests is not None else _checked_mask(valid, size, frame_id)
 
@@ -312,7 +312,7 @@ class _Validity:
                 # Another thread computed it between the two reads (it sets the mask first).
                 return self.mask()
             # Two threads may both compute it; they make the same mask.
-            valid = _checked_mask(tests.compute(), self._size, self.frame_id)
+            valid = _checked_mask(tests.compute(), self._size, self._frame_id)
             self._mask = valid
             # The tests hold the frame's stored arrays; the mask is all that is needed now.
             self._tests = None

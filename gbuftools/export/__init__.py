@@ -5,7 +5,7 @@ from __future__ import annotations
 import importlib
 
 # Each writer loads on first use: the HTML report brings matplotlib, COCO pycocotools.
-_WHERE = {"FORMAT_NAMES": "gbuftools.export.formats", "ExportResult": "gbuftools.export.run",
+_WHERE = {"FORMAT_NAMES": "gbuftools._defaults", "ExportResult": "gbuftools.export.run",
           "export_dir": "gbuftools.export.run", "preview_dir": "gbuftools.export.preview",
           "write_html_report": "gbuftools.export.html"}
 

@@ -8,7 +8,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from gbuftools._defaults import FORMAT_NAMES as FORMAT_NAMES  # kept here by name for its users
 from gbuftools._typing import AnyArray
 from gbuftools.export.instances import Instance
 from gbuftools.io import write_bytes_atomic

@@ -6,7 +6,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gbuftools._defaults import ID_CHANNELS as ID_CHANNELS  # kept here by name for its users
 from gbuftools._typing import AnyArray, BoolArray
 
 # Connected components join pixels that touch by an edge or a corner (skimage's

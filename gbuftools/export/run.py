@@ -14,13 +14,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from gbuftools._defaults import INSTANCE_MODES
+from gbuftools._defaults import FORMAT_NAMES, ID_CHANNELS, INSTANCE_MODES
 from gbuftools._version import __version__
 from gbuftools.classify import classify
 from gbuftools.errors import CaptureError, ExportError, GbufError, OutputError, OutputExistsError, reworded
-from gbuftools.export.formats import FORMAT_NAMES, ExportContext, Format, FrameLabels, Record, registry, write_json
+from gbuftools.export.formats import ExportContext, Format, FrameLabels, Record, registry, write_json
 from gbuftools.export.images import PREVIEW_DOC, TONEMAP_DOC, frame_image
-from gbuftools.export.instances import CONNECTIVITY, ID_CHANNELS, find_instances
+from gbuftools.export.instances import CONNECTIVITY, find_instances
 from gbuftools.export.yolo import DEFAULT_TOLERANCE
 from gbuftools.io import write_image
 from gbuftools.io.capture import FrameFiles

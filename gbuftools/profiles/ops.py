@@ -470,7 +470,12 @@ def _refuse_device_depth(d: AnyArray) -> None:
 
 
 def _reversed_z_bounds(p: Mapping[str, Any]) -> KeepBounds:
-    near = np.float32(p["near"])
+    return _reversed_z_bounds_at(np.float32(p["near"]))
+
+
+@functools.lru_cache(maxsize=64)
+def _reversed_z_bounds_at(near: np.float32) -> KeepBounds:
+    """Made once per near plane rather than once per frame, like _overflowing_divisor."""
     fmax = float(np.finfo(np.float32).max)
     # near / d for d up to near * 2**126 is at least the smallest normal float32, never 0
     # (division rounds monotonically and that bound is representable); d is finite up to fmax.
@@ -597,9 +602,13 @@ def _refuse_far_depth(v: AnyArray, p: Mapping[str, Any]) -> None:
 
 
 def _far_to_inf_bounds(p: Mapping[str, Any]) -> KeepBounds:
+    return _far_to_inf_bounds_at(float(np.float32(p["threshold"])))
+
+
+@functools.lru_cache(maxsize=64)
+def _far_to_inf_bounds_at(threshold: float) -> KeepBounds:
     # Finite output exactly below the threshold, where the output is the input; only NaN and
     # -inf are refused. The fine bounds leave out 0 and below, which no depth may hold.
-    threshold = float(np.float32(p["threshold"]))
     smallest = float(np.nextafter(np.float32(0), np.float32(1)))
     return KeepBounds(-np.inf, threshold, smallest, np.inf, smallest, threshold)
 

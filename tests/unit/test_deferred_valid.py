@@ -11,9 +11,9 @@ import pytest
 
 from gbuftools.classify import classify, coded_truth, truth_from_channel
 from gbuftools.errors import InvalidPixelsError
-from gbuftools.pipeline import open_capture, rules_channels, score_frame
+from gbuftools.pipeline import Capture, open_capture, rules_channels, score_frame
 from gbuftools.profiles import load_profile
-from gbuftools.rules import load_rules
+from gbuftools.rules import RuleSet, load_rules
 from gbuftools.sample_dumps import DUMPS, scene_channels
 from gbuftools.synthetic import render_scene
 
@@ -23,7 +23,7 @@ SCENE_RULES = ROOT / "examples" / "rules" / "sample_scene.toml"
 DEFERRING = {"unreal-gbuffer", "unreal-bufferviz"}
 
 
-def _rules_for(profile_channels: set[str]) -> object:
+def _rules_for(profile_channels: set[str]) -> RuleSet:
     for name in ("sample_scene", "cross_engine", "cross_engine_roughness"):
         rules = load_rules(ROOT / "examples" / "rules" / f"{name}.toml")
         if set(rules.channels) <= profile_channels:
@@ -81,7 +81,7 @@ def _unreal_capture(make_capture: Callable[..., Path], near: float = 10.0) -> tu
     return make_capture(profile, {"f0": channels}, near=near), channels
 
 
-def _open(folder: Path) -> object:
+def _open(folder: Path) -> Capture:
     return open_capture(folder, "unreal-gbuffer", channels=rules_channels(load_rules(SCENE_RULES), gt_dir=None))
 
 
