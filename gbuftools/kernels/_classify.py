@@ -227,6 +227,17 @@ for _i in range(64):
 
 
 @njit(**NJIT)
+def _keep_word(v: np.float32, lo: np.float32, hi: np.float32, fine_lo: np.float32, fine_hi: np.float32,
+               boxes: np.uint64, none: np.uint64, flag_word: np.uint64) -> np.uint64:
+    """The table word a kept plane's value contributes: all boxes where lo < v < hi, with the
+    (inverted) flag bit where v lies in [fine_lo, fine_hi]."""
+    # Non-short-circuit tests, so that the loop has no branch to keep it from vectorising.
+    kept = (v > lo) & (v < hi)
+    fine = (v >= fine_lo) & (v <= fine_hi)
+    return (boxes if kept else none) | (flag_word if fine else none)
+
+
+@njit(**NJIT)
 def _lut_mask(codes: tuple[NDArray[np.uint16], ...], luts: NDArray[np.uint64], full: np.uint64,
               valid: NDArray[np.bool_], keep_x: NDArray[np.float32], keep_bounds: NDArray[np.float32],
               s: int, e: int, mask: NDArray[np.uint64], flag_word: np.uint64) -> None:
@@ -245,26 +256,44 @@ def _lut_mask(codes: tuple[NDArray[np.uint16], ...], luts: NDArray[np.uint64], f
         valid_blk = valid[s:e]
         for j in range(m):
             mask[j] = full if valid_blk[j] else flag_word
-    else:
-        for j in range(m):
-            mask[j] = full
     if keep_x.shape[0] > 0:
         x = keep_x[s:e]
         lo, hi, fine_lo, fine_hi = keep_bounds[0], keep_bounds[1], keep_bounds[2], keep_bounds[3]
         boxes = full & ~flag_word
         none = flag_word ^ flag_word
+        if valid.shape[0] > 0:
+            for j in range(m):
+                mask[j] &= _keep_word(x[j], lo, hi, fine_lo, fine_hi, boxes, none, flag_word)
+        else:
+            # The plane's words start the mask when no validity array does: a pass less.
+            for j in range(m):
+                mask[j] = _keep_word(x[j], lo, hi, fine_lo, fine_hi, boxes, none, flag_word)
+    elif valid.shape[0] == 0:
         for j in range(m):
-            v = x[j]
-            # Non-short-circuit tests, so that the loop has no branch to keep it from vectorising.
-            kept = (v > lo) & (v < hi)
-            fine = (v >= fine_lo) & (v <= fine_hi)
-            mask[j] &= (boxes if kept else none) | (flag_word if fine else none)
-    # A homogeneous tuple is indexed at run time, so one loop serves any count.
-    for c in range(len(codes)):
-        row = codes[c][s:e]
-        table = luts[c]
+            mask[j] = full
+    # A homogeneous tuple is indexed at run time, so one loop serves any count. Channels go four
+    # at a time (then two, then one): each pass loads and stores the block's words once, and
+    # with one pass per channel those loads and stores cost more than the table loads did
+    # (the whole kernel over four channels of a 1080p frame, one thread: 7.2-7.7 ms, against 8.5-9.0).
+    n_codes = len(codes)
+    c = 0
+    while c + 4 <= n_codes:
+        r0, r1, r2, r3 = codes[c][s:e], codes[c + 1][s:e], codes[c + 2][s:e], codes[c + 3][s:e]
+        t0, t1, t2, t3 = luts[c], luts[c + 1], luts[c + 2], luts[c + 3]
         for j in range(m):
-            mask[j] &= table[row[j]]
+            mask[j] &= t0[r0[j]] & t1[r1[j]] & t2[r2[j]] & t3[r3[j]]
+        c += 4
+    if c + 2 <= n_codes:
+        r0, r1 = codes[c][s:e], codes[c + 1][s:e]
+        t0, t1 = luts[c], luts[c + 1]
+        for j in range(m):
+            mask[j] &= t0[r0[j]] & t1[r1[j]]
+        c += 2
+    if c < n_codes:
+        r0 = codes[c][s:e]
+        t0 = luts[c]
+        for j in range(m):
+            mask[j] &= t0[r0[j]]
 
 
 @njit(**NJIT)
@@ -311,7 +340,7 @@ def lut_planes_kernel(
     gt: NDArray[np.int32],
     gt_codes: NDArray[np.uint8],
     gt_cells: NDArray[np.int32],
-    word_cells: NDArray[np.int32],
+    word_cells: NDArray[np.uint32],
     labels: NDArray[np.uint16],
     conf_parts: NDArray[np.int64],
     flag_word: np.uint64,
@@ -333,8 +362,9 @@ def lut_planes_kernel(
     ``gt_codes`` is not, the stored codes of an id channel with ``gt_cells``, the first
     histogram cell of every code's class (truth index times the class count; the first
     ignored cell for -1), so no index array is made. With 8-bit words and 8-bit truth codes,
-    ``word_cells`` (else empty) holds the cell (times N_SUB) of every pair of truth code and
-    word, at code * 256 + word: one load per pixel for the histogram. Chunk t counts into
+    ``word_cells`` (else empty) holds, for every pair of truth code and word at code * 256 +
+    word, the word's label id in its high 16 bits and the pair's cell (times N_SUB) in its low
+    16: one load per pixel for both the label and the histogram. Chunk t counts into
     ``flag_parts[t, 0]`` the pixels where a channel's code carries the flag. ``valid`` may be
     empty (every pixel starts valid) and ``keep_x`` a float plane validity also tests (empty for
     none; see :func:`_lut_mask`). Compiled on first use for each channel count, code type and
@@ -368,9 +398,9 @@ def lut_planes_kernel(
                 labels_blk = labels[s:e]
                 if word_cells.shape[0] > 0:
                     for j in range(m):
-                        w = mask[j]
-                        labels_blk[j] = word_labels[w]
-                        hist[word_cells[(np.int64(gc[j]) << 8) | np.int64(w)] + (j & (N_SUB - 1))] += 1
+                        both = word_cells[(np.int64(gc[j]) << 8) | np.int64(mask[j])]
+                        labels_blk[j] = both >> np.uint32(16)
+                        hist[np.int64(both & np.uint32(0xFFFF)) + (j & (N_SUB - 1))] += 1
                 else:
                     for j in range(m):
                         w = mask[j]
@@ -409,13 +439,14 @@ def lut_prep(luts: NDArray[Any], box_class: NDArray[np.int32], class_ids: NDArra
     flag_word = luts.dtype.type(0 if flag_bit is None else 1 << flag_bit)
     if flag_bit is not None:
         luts = _readonly(luts ^ flag_word)
-    word_cells = _readonly_empty(np.int32)
+    word_cells = _readonly_empty(np.uint32)
     if luts.dtype == np.uint8:
         first = _first_class(box_class)
         word_labels = _readonly(class_ids[first])
-        if gt_code_type == np.uint8 and gt_cells.shape[0]:
-            # For 16-bit truth codes the pairs would be 16.7 M cells: the kernel adds the two.
-            word_cells = _word_cells(gt_cells[:256].tobytes(), first.tobytes())
+        # For 16-bit truth codes the pairs would be 16.7 M cells, and a histogram of more than
+        # 127 classes has cells beyond 16 bits: the kernel then adds the two and loads the label.
+        if gt_code_type == np.uint8 and gt_cells.shape[0] and (n_classes * n_classes + n_classes) * N_SUB <= 1 << 16:
+            word_cells = _word_cells(gt_cells[:256].tobytes(), first.tobytes(), word_labels.tobytes())
         first = _readonly(first)
     else:
         first, word_labels = _readonly_empty(np.int32), _readonly_empty(np.uint16)
@@ -462,12 +493,14 @@ def run_lut_planes(
 
 
 @functools.lru_cache(maxsize=16)
-def _word_cells(gt_cells: bytes, first: bytes) -> NDArray[np.int32]:
-    """The histogram cell, times N_SUB, of every (8-bit truth code, 8-bit word) pair, at
-    code * 256 + word: the truth code's first cell plus the word's class. Made once per
-    truth table and rule set (65 536 entries), keyed by their bytes."""
+def _word_cells(gt_cells: bytes, first: bytes, word_labels: bytes) -> NDArray[np.uint32]:
+    """For every (8-bit truth code, 8-bit word) pair, at code * 256 + word: the word's label id
+    in the high 16 bits, and in the low 16 the histogram cell times N_SUB (the truth code's
+    first cell plus the word's class). Made once per truth table and rule set (65 536
+    entries), keyed by their bytes."""
     cells = np.frombuffer(gt_cells, np.int32)[:, None] + np.frombuffer(first, np.int32)[None, :]
-    return _readonly((cells * np.int32(N_SUB)).astype(np.int32).reshape(-1))
+    labels = np.frombuffer(word_labels, np.uint16).astype(np.uint32)[None, :]
+    return _readonly(((labels << np.uint32(16)) | (cells * np.int32(N_SUB)).astype(np.uint32)).reshape(-1))
 
 
 def _with_no_box(box_class: NDArray[np.int32]) -> NDArray[np.int32]:

@@ -207,6 +207,41 @@ def test_lut_over_separate_planes_matches_the_oracle(data: st.DataObject, n_chan
     assert np.array_equal(wide.labels, labels) and np.array_equal(wide.confusion, want)
 
 
+@settings(max_examples=30, deadline=None)
+@given(data=st.data(), n_channels=st.sampled_from([7, 9]), n_classes=st.sampled_from([2, 127, 128]),
+       threads=st.integers(1, 3), with_valid=st.booleans())
+def test_lut_words_over_many_channels_and_classes_match_the_oracle(data: st.DataObject, n_channels: int,
+                                                                   n_classes: int, threads: int,
+                                                                   with_valid: bool) -> None:
+    # The table loads go four channels a pass, then two, then one: 7 and 9 channels take every
+    # kind of pass, and a repeated one. Up to 127 classes, 8-bit words take label and histogram
+    # cell from one packed load per pixel (the cells fit 16 bits); at 128 they no longer do, and
+    # the kernel adds the truth code's cell to the word's class. Label ids reach 65535 here.
+    rng = np.random.default_rng(data.draw(st.integers(0, 2**32 - 1)))
+    h, w = 11, 23
+    n_boxes = 7
+    codes = rng.integers(0, 65536, (n_channels, h, w)).astype(np.uint16)
+    values = [rng.random(65536).astype(np.float32) for _ in range(n_channels)]
+    lo = rng.random((n_boxes, n_channels)).astype(np.float32) * 0.3
+    hi = lo + 0.75
+    box_class = rng.integers(1, n_classes, n_boxes).astype(np.int32) if n_classes > 2 else np.ones(n_boxes, np.int32)
+    class_ids = np.concatenate([[0], np.sort(rng.choice(np.arange(1, 65535), n_classes - 2, replace=False)),
+                                [65535]]).astype(np.uint16)
+    box_class[0] = n_classes - 1
+    valid = rng.random((h, w)) < 0.8 if with_valid else None
+    gt_table = rng.integers(-1, n_classes, 256).astype(np.int32)
+    gt_codes = rng.integers(0, 256, (h, w)).astype(np.uint8)
+    luts = kernels.narrow_luts(kernels.build_luts(lo, hi, values), n_boxes)
+    got = kernels.classify_planes_lut(tuple(codes), luts, valid, box_class, class_ids, None, gt_codes=gt_codes,
+                                      gt_table=gt_table, n_threads=threads)
+    labels, confusion = classify_confusion_lut_reference(codes.astype(np.int64), values, lo, hi, box_class,
+                                                         class_ids, gt_table[gt_codes],
+                                                         np.ones((h, w), bool) if valid is None else valid)
+    assert luts.dtype == np.uint8
+    assert np.array_equal(got.labels, labels) and np.array_equal(got.confusion, confusion)
+    assert got.ignored == int((gt_table[gt_codes] < 0).sum())
+
+
 @settings(max_examples=60, deadline=None)
 @given(data=st.data(), n_channels=st.integers(1, 3), n_boxes=st.integers(1, 63), threads=st.integers(1, 3),
        with_valid=st.booleans(), coded_truth=st.booleans())
