@@ -40,6 +40,9 @@ class _Group(click.Group):
         except KeyboardInterrupt:
             # Outside a run's own handler (while a command loads, say): quiet, and the shell's
             # code for SIGINT rather than click's "Aborted!" with 1.
+            from gbuftools.cli._options import quiet_teardown
+
+            quiet_teardown()
             click.echo("gbuf: interrupted", err=True)
             ctx.exit(ExitCode.INTERRUPTED)
         except BrokenPipeError:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import sys
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -188,8 +189,25 @@ def exit_on_signal(ctx: click.Context, *, then: str = "the frames finished so fa
         with interruptible():
             yield
     except Interrupted as err:
+        quiet_teardown()
         logging.getLogger("gbuftools").error("%s; %s", err, then)
         ctx.exit(err.exit_code)
+
+
+def quiet_teardown() -> None:
+    """Keep finalisers that fail from here on out of stderr (they go to the debug log), for a
+    process that a signal is ending. The signal raised wherever the process was, perhaps inside
+    a constructor (llvmlite's, while numba compiled a kernel): the half-built object's finaliser
+    then fails when it is freed, as late as the interpreter's exit, and Python would print its
+    traceback after gbuf's own message. The run has ended and said why; its exit code stands."""
+    import logging
+
+    log = logging.getLogger("gbuftools")
+
+    def quiet(unraisable: Any) -> None:
+        log.debug("after the signal: %s in %r ignored", unraisable.exc_type.__name__, unraisable.object)
+
+    sys.unraisablehook = quiet
 
 
 def _scheduler(ctx: click.Context, param: click.Parameter, value: str | None) -> str | None:

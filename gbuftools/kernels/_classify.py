@@ -230,7 +230,8 @@ for _i in range(64):
 def _keep_word(v: np.float32, lo: np.float32, hi: np.float32, fine_lo: np.float32, fine_hi: np.float32,
                boxes: np.uint64, none: np.uint64, flag_word: np.uint64) -> np.uint64:
     """The table word a kept plane's value contributes: all boxes where lo < v < hi, with the
-    (inverted) flag bit where v lies in [fine_lo, fine_hi]."""
+    (inverted) flag bit where v lies in [fine_lo, fine_hi]. The words are of the tables' type
+    (uint8 to uint64), as in :func:`_lut_mask`."""
     # Non-short-circuit tests, so that the loop has no branch to keep it from vectorising.
     kept = (v > lo) & (v < hi)
     fine = (v >= fine_lo) & (v <= fine_hi)
@@ -271,7 +272,7 @@ def _lut_mask(codes: tuple[NDArray[np.uint16], ...], luts: NDArray[np.uint64], f
     elif valid.shape[0] == 0:
         for j in range(m):
             mask[j] = full
-    # A homogeneous tuple is indexed at run time, so one loop serves any count. Channels go four
+    # A homogeneous tuple is indexed at run time, so these loops serve any count. Channels go four
     # at a time (then two, then one): each pass loads and stores the block's words once, and
     # with one pass per channel those loads and stores cost more than the table loads did
     # (the whole kernel over four channels of a 1080p frame, one thread: 7.2-7.7 ms, against 8.5-9.0).
@@ -361,10 +362,11 @@ def lut_planes_kernel(
     for wider words). Truth is ``gt`` (class indices) or, when ``gt`` is empty and
     ``gt_codes`` is not, the stored codes of an id channel with ``gt_cells``, the first
     histogram cell of every code's class (truth index times the class count; the first
-    ignored cell for -1), so no index array is made. With 8-bit words and 8-bit truth codes,
-    ``word_cells`` (else empty) holds, for every pair of truth code and word at code * 256 +
-    word, the word's label id in its high 16 bits and the pair's cell (times N_SUB) in its low
-    16: one load per pixel for both the label and the histogram. Chunk t counts into
+    ignored cell for -1), so no index array is made. With 8-bit words, 8-bit truth codes and at
+    most 127 classes (so that every cell times N_SUB fits 16 bits), ``word_cells`` (else empty)
+    holds, for every pair of truth code and word at code * 256 + word, the word's label id in
+    its high 16 bits and the pair's cell (times N_SUB) in its low 16: one load per pixel for
+    both the label and the histogram. Chunk t counts into
     ``flag_parts[t, 0]`` the pixels where a channel's code carries the flag. ``valid`` may be
     empty (every pixel starts valid) and ``keep_x`` a float plane validity also tests (empty for
     none; see :func:`_lut_mask`). Compiled on first use for each channel count, code type and
