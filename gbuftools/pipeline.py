@@ -203,10 +203,7 @@ class Capture:
         camera, _ = camera_for(self.path, frame, dict(self.camera), required=self.profile.camera_required)
         for target in raw.values():
             if target.lossy:
-                warnings.warn(LossyCompressionWarning(
-                    f"{self._shown(target.path)}: lossy EXR compression shifts material values (by up to 0.03 "
-                    "in roughness/metallic/specular on a test frame) and so mask labels; capture "
-                    "with ZIP, PIZ or no compression"), stacklevel=2)
+                _warn_lossy(self._shown(target.path), target.lossy, stacklevel=3)
         t1 = time.perf_counter()
         decoded = decode(self.profile, raw, camera=camera, channels=channels, frame_id=frame.frame_id,
                          defer_valid=defer_valid)
@@ -1527,6 +1524,13 @@ def _local_frame(remote: RemoteCapture | None, frame: FrameFiles) -> Iterator[Fr
         yield got.frame(frame)
 
 
+def _warn_lossy(shown: str, codecs: tuple[str, ...], *, stacklevel: int) -> None:
+    warnings.warn(LossyCompressionWarning(
+        f"{shown}: lossy EXR compression ({', '.join(codecs)}) shifts material values (by up to 0.03 in "
+        "roughness/metallic/specular on a test frame) and so mask labels; capture with ZIP, PIZ or no "
+        "compression"), stacklevel=stacklevel)
+
+
 def inspect_dir(path: str | Path, *, profile: Profile | None = None, check: bool = False) -> dict[str, Any]:
     """Describe a capture: the profile, frames, targets, channels, value ranges and NaN counts.
     ``path`` may be an fsspec URL: each frame is then read through local copies of its files."""
@@ -1550,6 +1554,8 @@ def inspect_dir(path: str | Path, *, profile: Profile | None = None, check: bool
             targets = {}
             for tname, fpath in lframe.files.items():
                 data, facts = read_raw(fpath)
+                if facts.get("lossy_codecs"):
+                    _warn_lossy(lcap._shown(fpath), tuple(facts["lossy_codecs"].split(",")), stacklevel=3)
                 targets[tname] = {
                     "file": lcap._shown(fpath),
                     "compression": facts.get("compression", ""),
@@ -1558,7 +1564,10 @@ def inspect_dir(path: str | Path, *, profile: Profile | None = None, check: bool
             entry: dict[str, Any] = {"frame": frame.frame_id, "targets": targets,
                                      "missing": list(frame.missing)}
             if check and not frame.missing:
-                decoded = dataclasses.replace(lcap, frames=(lframe,)).read(lframe)
+                with warnings.catch_warnings():
+                    # Each lossy file was named above; the checks' read would name it again.
+                    warnings.simplefilter("ignore", LossyCompressionWarning)
+                    decoded = dataclasses.replace(lcap, frames=(lframe,)).read(lframe)
                 entry["checks"] = run_checks(prof, decoded)
         out_frames.append(entry)
     return {"profile": {"id": prof.id, "digest": prof.digest}, "capture": str(path),

@@ -30,7 +30,8 @@ class RawTarget:
     ``resolved`` names the file channel each declared channel was read from
     (``Depth.Z`` → ``ViewLayer.Depth.Z``); ``absent`` lists the declared optional
     channels the file lacks; ``attributes`` are the file's string header
-    attributes (EXR only).
+    attributes (EXR only); ``lossy`` names the lossy codecs the file uses (``DWAA``, ``B44``...;
+    empty for none).
     """
 
     name: str
@@ -39,7 +40,7 @@ class RawTarget:
     channels: Mapping[str, AnyArray]
     file_channels: tuple[str, ...]
     stored_types: dict[str, str] = field(default_factory=dict)
-    lossy: bool = False
+    lossy: tuple[str, ...] = ()
     attributes: Mapping[str, str] = field(default_factory=dict)
     resolved: Mapping[str, str] = field(default_factory=dict)
     absent: tuple[str, ...] = ()
@@ -295,7 +296,7 @@ def pick_target(image: ImageFile, channels: tuple[str, ...], *, name: str = "",
         # Every channel of this target is absent; the frame's size comes from the file.
         shape = next(iter(data.values())).shape if data else (0, 0)
     return RawTarget(name or path.stem, path, (int(shape[0]), int(shape[1])), _Normalised(out),
-                     tuple(available), types, image.facts.get("lossy") == "True",
+                     tuple(available), types, tuple(filter(None, image.facts.get("lossy_codecs", "").split(","))),
                      dict(image.attributes), resolved, tuple(absent), out)
 
 

@@ -21,8 +21,12 @@ from gbuftools.errors import CaptureError
 from gbuftools.io._atomic import atomic_path
 
 EXR_MAGIC = b"\x76\x2f\x31\x01"
-LOSSY = {"B44_COMPRESSION", "B44A_COMPRESSION", "DWAA_COMPRESSION", "DWAB_COMPRESSION",
-         "HTJ2K256_COMPRESSION", "HTJ2K32_COMPRESSION", "LJ2K_COMPRESSION"}
+# Codecs that change half values, and so material values and labels. HTJ2K256/HTJ2K32 and ZSTD
+# round-trip half and float exactly (OpenEXR 3.5; tests/unit/test_multipart_and_codecs.py); LJ2K
+# is HTJ2K's lossy mode (OpenEXR 3.5.0 release notes). PXR24 keeps half exact and rounds float32 to
+# 24 bits (about 3e-5 relative, OpenEXR's technical introduction): an id or device depth survives
+# that, so it is not here.
+LOSSY = {"B44_COMPRESSION", "B44A_COMPRESSION", "DWAA_COMPRESSION", "DWAB_COMPRESSION", "LJ2K_COMPRESSION"}
 
 
 def io_threads() -> int:
@@ -189,7 +193,8 @@ def read_exr(path: Path) -> tuple[dict[str, AnyArray], dict[str, str], dict[str,
     """Read all channels and string header attributes of an EXR file.
 
     Returns channel name → array (float16/float32/uint32 as stored, shape
-    (H, W)), facts about the file (``compression``, ``lossy``) and the header's
+    (H, W)), facts about the file (``compression``, ``lossy``, ``lossy_codecs``: the lossy
+    codecs it uses, such as ``DWAA``, comma-separated) and the header's
     string attributes (``cryptomatte/<key>/manifest``, ``owner``, ...). In a
     multi-part file each channel name is prefixed with its part's name, and an
     attribute that several parts carry keeps the first part's value.
@@ -239,8 +244,9 @@ def read_exr(path: Path) -> tuple[dict[str, AnyArray], dict[str, str], dict[str,
         prefix = f"{part.name() or part.part_index}." if len(f.parts) > 1 else ""
         for name, ch in part.channels.items():
             channels[f"{prefix}{name}"] = ch.pixels
-    return channels, {"compression": ",".join(sorted(compression)),
-                      "lossy": str(bool(compression & LOSSY))}, attributes
+    lossy = sorted(c.removesuffix("_COMPRESSION") for c in compression & LOSSY)
+    return channels, {"compression": ",".join(sorted(compression)), "lossy": str(bool(lossy)),
+                      "lossy_codecs": ",".join(lossy)}, attributes
 
 
 def write_exr(path: Path, channels: dict[str, AnyArray], attributes: dict[str, str] | None = None) -> None:

@@ -420,14 +420,14 @@ def exr_data_window_smaller_than_display_window(s: Space) -> list[Run]:
 def exr_lossy_codec_warns(s: Space) -> list[Run]:
     path = s.viz / f"{VIZ}_Roughness.exr"
     OpenEXR.File(_header(compression=OpenEXR.DWAA_COMPRESSION), _channels(path)).write(str(path))
-    return _ok(s.evaluate(s.viz, profile="unreal-bufferviz"), str(path), "lossy EXR compression")
+    return _ok(s.evaluate(s.viz, profile="unreal-bufferviz"), str(path), "lossy EXR compression (DWAA)")
 
 
 @case("exr")
 def exr_lossy_warning_is_one_line(s: Space) -> list[Run]:
     path = s.viz / f"{VIZ}_Roughness.exr"
     OpenEXR.File(_header(compression=OpenEXR.B44_COMPRESSION), _channels(path)).write(str(path))
-    return _ok(s.evaluate(s.viz, profile="unreal-bufferviz"), "lossy EXR compression",
+    return _ok(s.evaluate(s.viz, profile="unreal-bufferviz"), "lossy EXR compression (B44)",
                absent=("pipeline.py:", "capture.read("))
 
 

@@ -181,6 +181,24 @@ def test_inspect_reports_targets_ranges_and_checks(runner: CliRunner) -> None:
     assert code == 0 and "unreal-bufferviz" in out
 
 
+# The suite turns warnings into errors; a command's are log lines, as a user sees them.
+@pytest.mark.filterwarnings("always::gbuftools.errors.LossyCompressionWarning")
+@pytest.mark.parametrize("command", [["inspect"], ["inspect", "--check"], ["evaluate", "--rules", str(RULES)]],
+                         ids=["inspect", "inspect-check", "evaluate"])
+def test_inspect_and_evaluate_warn_of_a_lossy_codec_naming_file_and_codec(runner: CliRunner, tmp_path: Path,
+                                                                          command: list[str]) -> None:
+    capture = tmp_path / "cap"
+    shutil.copytree(GBUFFER, capture)
+    depth = capture / "frame0000" / "SceneDepth.exr"
+    part = OpenEXR.File(str(depth), separate_channels=True).parts[0]
+    OpenEXR.File({"compression": OpenEXR.DWAA_COMPRESSION, "type": OpenEXR.scanlineimage},
+                 {name: ch.pixels for name, ch in part.channels.items()}).write(str(depth))
+    code, _, err = invoke(runner, command[0], str(capture), "--profile", "unreal-gbuffer", *command[1:])
+    assert code == ExitCode.OK, err
+    assert f"{depth}: lossy EXR compression (DWAA) shifts material values" in err
+    assert err.count("lossy EXR compression") == 1
+
+
 def test_inspect_with_no_matching_profile_lists_candidates(runner: CliRunner, tmp_path: Path) -> None:
     (tmp_path / "notes.txt").write_text("nothing here")
     code, _, err = invoke(runner, "inspect", str(tmp_path))

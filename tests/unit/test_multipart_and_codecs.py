@@ -11,6 +11,7 @@ import pytest
 
 from gbuftools.encode import encode
 from gbuftools.errors import LossyCompressionWarning
+from gbuftools.io.exr import read_exr
 from gbuftools.pipeline import open_capture
 from gbuftools.profiles import load_profile
 from tests.conftest import random_canonical
@@ -57,13 +58,35 @@ def test_multipart_exr_targets_are_found_by_part_name(tmp_path: Path,
         assert np.array_equal(a.channels[name], b.channels[name]), name
 
 
-@pytest.mark.parametrize("codec", ["DWAA_COMPRESSION", "B44_COMPRESSION"])
-def test_lossy_codec_warns_and_names_the_file(codec: str, make_capture: Callable[..., Path]) -> None:
+@pytest.mark.parametrize("codec", ["DWAA_COMPRESSION", "DWAB_COMPRESSION", "B44_COMPRESSION", "B44A_COMPRESSION",
+                                   "LJ2K_COMPRESSION"])
+def test_lossy_codec_warns_and_names_the_file_and_the_codec(codec: str, make_capture: Callable[..., Path]) -> None:
     profile = load_profile("unreal-bufferviz")
     root = make_capture(profile, {"shot": random_canonical(profile, 16, 16, seed=1)})
     roughness = root / "shot_Roughness.exr"
     data = OpenEXR.File(str(roughness), separate_channels=True).parts[0].channels["R"].pixels
     OpenEXR.File({"compression": getattr(OpenEXR, codec), "type": OpenEXR.scanlineimage},
                  {"R": data}).write(str(roughness))
-    with pytest.warns(LossyCompressionWarning, match="shot_Roughness.exr: lossy EXR compression"):
+    name = codec.removesuffix("_COMPRESSION")
+    with pytest.warns(LossyCompressionWarning, match=rf"shot_Roughness.exr: lossy EXR compression \({name}\) "):
         next(iter(open_capture(root, profile, channels=["roughness"])))
+
+
+@pytest.mark.parametrize("codec", ["HTJ2K256_COMPRESSION", "HTJ2K32_COMPRESSION", "ZSTD_COMPRESSION",
+                                   "PXR24_COMPRESSION", "PIZ_COMPRESSION"])
+def test_lossless_codecs_keep_half_and_float_exactly_and_do_not_warn(codec: str, tmp_path: Path) -> None:
+    # What keeps a codec out of the warning: every half value back bit for bit, and float32 too
+    # except for PXR24, which rounds float32 to 24 bits (ids and device depth survive that).
+    rng = np.random.default_rng(3)
+    half = rng.random((48, 40)).astype(np.float16)
+    full = rng.random((48, 40)).astype(np.float32)
+    path = tmp_path / "t.exr"
+    OpenEXR.File({"compression": getattr(OpenEXR, codec), "type": OpenEXR.scanlineimage},
+                 {"H": half, "F": full}).write(str(path))
+    channels, facts, _ = read_exr(path)  # the suite turns a warning into an error
+    assert facts["lossy"] == "False" and facts["lossy_codecs"] == ""
+    assert np.array_equal(channels["H"].view(np.uint16), half.view(np.uint16))
+    if codec == "PXR24_COMPRESSION":
+        assert np.allclose(channels["F"], full, rtol=3.1e-5, atol=0)
+    else:
+        assert np.array_equal(channels["F"].view(np.uint32), full.view(np.uint32))
