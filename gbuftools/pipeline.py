@@ -49,7 +49,15 @@ from gbuftools.errors import (
     reworded,
 )
 from gbuftools.frame import Frame
-from gbuftools.io import RawTarget, read_label_image, read_raw, write_bytes_atomic, write_exr, write_image
+from gbuftools.io import (
+    RawTarget,
+    lossy_codecs,
+    read_label_image,
+    read_raw,
+    write_bytes_atomic,
+    write_exr,
+    write_image,
+)
 from gbuftools.io.capture import FrameFiles, camera_for, find_frames
 from gbuftools.manifest import (
     MANIFEST,
@@ -1554,8 +1562,8 @@ def inspect_dir(path: str | Path, *, profile: Profile | None = None, check: bool
             targets = {}
             for tname, fpath in lframe.files.items():
                 data, facts = read_raw(fpath)
-                if facts.get("lossy_codecs"):
-                    _warn_lossy(lcap._shown(fpath), tuple(facts["lossy_codecs"].split(",")), stacklevel=3)
+                if codecs := lossy_codecs(facts):
+                    _warn_lossy(lcap._shown(fpath), codecs, stacklevel=3)
                 targets[tname] = {
                     "file": lcap._shown(fpath),
                     "compression": facts.get("compression", ""),

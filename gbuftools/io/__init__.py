@@ -171,6 +171,11 @@ def _check_magic(path: Path, suffix: str) -> None:
                            f"expected {' or '.join(repr(m) for m in magics)})")
 
 
+def lossy_codecs(facts: Mapping[str, str]) -> tuple[str, ...]:
+    """The lossy codecs among a file's facts (``read_raw``'s), such as ``("DWAA",)``; empty for none."""
+    return tuple(filter(None, facts.get("lossy_codecs", "").split(",")))
+
+
 def read_raw(path: Path) -> tuple[dict[str, AnyArray], dict[str, str]]:
     """Read every channel of an image file in its stored type."""
     image = read_image_file(path)
@@ -296,7 +301,7 @@ def pick_target(image: ImageFile, channels: tuple[str, ...], *, name: str = "",
         # Every channel of this target is absent; the frame's size comes from the file.
         shape = next(iter(data.values())).shape if data else (0, 0)
     return RawTarget(name or path.stem, path, (int(shape[0]), int(shape[1])), _Normalised(out),
-                     tuple(available), types, tuple(filter(None, image.facts.get("lossy_codecs", "").split(","))),
+                     tuple(available), types, lossy_codecs(image.facts),
                      dict(image.attributes), resolved, tuple(absent), out)
 
 
@@ -340,6 +345,5 @@ def write_image(path: Path, pixels: AnyArray) -> None:
     _write(path, pixels)
 
 
-__all__ = ["ImageFile", "RawTarget", "atomic_path", "pick_target", "read_image_file", "read_label_image",
-           "read_raw", "read_target",
-           "write_bytes_atomic", "write_exr", "write_image"]
+__all__ = ["ImageFile", "RawTarget", "atomic_path", "lossy_codecs", "pick_target", "read_image_file",
+           "read_label_image", "read_raw", "read_target", "write_bytes_atomic", "write_exr", "write_image"]

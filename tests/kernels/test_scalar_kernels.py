@@ -224,7 +224,7 @@ def test_lut_words_over_many_channels_and_classes_match_the_oracle(data: st.Data
     values = [rng.random(65536).astype(np.float32) for _ in range(n_channels)]
     lo = rng.random((n_boxes, n_channels)).astype(np.float32) * 0.3
     hi = lo + 0.75
-    box_class = rng.integers(1, n_classes, n_boxes).astype(np.int32) if n_classes > 2 else np.ones(n_boxes, np.int32)
+    box_class = rng.integers(1, n_classes, n_boxes).astype(np.int32)
     class_ids = np.concatenate([[0], np.sort(rng.choice(np.arange(1, 65535), n_classes - 2, replace=False)),
                                 [65535]]).astype(np.uint16)
     box_class[0] = n_classes - 1
